@@ -1,0 +1,26 @@
+# FineVLA pipeline configuration. Relative paths are relative to this file.
+# Validate with: finevla config check
+data_root: data
+
+sources:
+  # The embedded default: the ManiSkill steerability suite, generated on the CPU.
+  - name: sim
+    format: maniskill
+    preset: maniskill_panda_eef
+    sim:
+      episodes_per_variant: 6
+      seed: 0
+      cameras: [base_camera]
+      image_size: 128
+
+  # Real Unitree G1 recordings (LeRobot v2.1, converted to v3.0 into the data root).
+  - name: g1
+    format: lerobot
+    path: ../shared/data/real/g1_pick_bottle_v21
+    preset: g1_inspire_26
+    main_camera: observation.images.cam_high
+
+dtw:
+  w_pos: 1.0
+  w_rot: 1.0
+  w_grip: 100.0

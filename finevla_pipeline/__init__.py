@@ -1,0 +1,1 @@
+"""FineVLA pipeline: the Dagster DAG and its library code."""

@@ -1,0 +1,1 @@
+"""FineVLA pipeline: sources."""

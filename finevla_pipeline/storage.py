@@ -1,0 +1,170 @@
+"""Data-root layout, atomic writes and content hashes.
+
+Every asset writes through these helpers: a temporary sibling is written first and then
+renamed over the target, so a killed run leaves the previous materialization intact and
+never a half-written file.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import polars as pl
+
+
+@dataclass(frozen=True)
+class DataRoot:
+    """Layout of everything the DAG writes (see DESIGN.md, "The DAG")."""
+
+    root: Path
+
+    def raw_dir(self, source: str) -> Path:
+        return self.root / "raw" / source
+
+    def raw_dataset_dir(self, source: str) -> Path:
+        """The LeRobot v3.0 dataset for a source (converted or generated if needed)."""
+        return self.raw_dir(source) / "dataset"
+
+    def raw_index(self, source: str) -> Path:
+        return self.raw_dir(source) / "index.parquet"
+
+    def canonical_dir(self, source: str) -> Path:
+        return self.root / "canonical" / source
+
+    def canonical_frames(self, source: str) -> Path:
+        return self.canonical_dir(source) / "frames.parquet"
+
+    def canonical_episodes(self, source: str) -> Path:
+        return self.canonical_dir(source) / "episodes.parquet"
+
+    def dtw_dir(self, source: str) -> Path:
+        return self.root / "dtw" / source
+
+    def clusters(self, source: str) -> Path:
+        return self.root / "clusters" / f"{source}.parquet"
+
+    def reps(self, source: str) -> Path:
+        return self.root / "reps" / f"{source}.parquet"
+
+    def drafts(self, source: str) -> Path:
+        return self.root / "drafts" / f"{source}.parquet"
+
+    def verified(self, source: str) -> Path:
+        return self.root / "verified" / f"{source}.parquet"
+
+    def plots_dir(self, source: str) -> Path:
+        return self.root / "plots" / source
+
+    def cache_dir(self, name: str) -> Path:
+        return self.root / "cache" / name
+
+    @property
+    def dagster_home(self) -> Path:
+        return self.root / "dagster_home"
+
+    @property
+    def review_db(self) -> Path:
+        return self.root / "review" / "review.sqlite"
+
+
+def _tmp_sibling(path: Path, suffix: str = "") -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix + ".tmp", dir=path.parent)
+    os.close(fd)
+    return Path(name)
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
+    """Yield a temporary file path next to ``path``; rename it over ``path`` on success.
+
+    On an exception the temporary file is removed and ``path`` is left untouched.
+    """
+    target = Path(path)
+    tmp = _tmp_sibling(target, suffix=target.suffix)
+    try:
+        yield tmp
+        os.replace(tmp, target)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+@contextlib.contextmanager
+def atomic_dir(path: str | os.PathLike[str]) -> Iterator[Path]:
+    """Yield a fresh temporary directory next to ``path``; swap it in on success.
+
+    The old directory (if any) is moved aside and deleted only after the new one is in
+    place, so readers never see a half-written directory.
+    """
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent))
+    try:
+        yield tmp
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    old = None
+    if target.exists():
+        old = target.parent / f".{target.name}.old-{os.getpid()}"
+        shutil.rmtree(old, ignore_errors=True)
+        os.replace(target, old)
+    os.replace(tmp, target)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def write_parquet(df: pl.DataFrame, path: str | os.PathLike[str]) -> Path:
+    """Write a polars frame atomically (zstd, statistics on). Returns the path."""
+    target = Path(path)
+    with atomic_path(target) as tmp:
+        df.write_parquet(tmp, compression="zstd", statistics=True)
+    return target
+
+
+def write_bytes(data: bytes, path: str | os.PathLike[str]) -> Path:
+    target = Path(path)
+    with atomic_path(target) as tmp:
+        tmp.write_bytes(data)
+    return target
+
+
+def write_json(obj: Any, path: str | os.PathLike[str]) -> Path:
+    return write_bytes(
+        (json.dumps(obj, indent=2, sort_keys=True, default=str) + "\n").encode(), path
+    )
+
+
+def content_hash(*parts: Any) -> str:
+    """Stable sha256 of JSON-serialisable parts (sorted keys), first 16 hex digits."""
+    h = hashlib.sha256()
+    for part in parts:
+        if isinstance(part, bytes):
+            h.update(part)
+        else:
+            h.update(json.dumps(part, sort_keys=True, default=str).encode())
+        h.update(b"\x00")
+    return h.hexdigest()[:16]
+
+
+def file_hash(path: str | os.PathLike[str], chunk: int = 1 << 20) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(chunk):
+            h.update(block)
+    return h.hexdigest()
+
+
+def episode_id(source: str, episode_index: int) -> str:
+    """The stable episode id of DESIGN.md: ``"<source>/<episode_index>"``."""
+    return f"{source}/{int(episode_index)}"

@@ -1,0 +1,1 @@
+"""FineVLA steerable policy (encoders, heads, training, evaluation) and the sim suite."""
