@@ -1,0 +1,78 @@
+"""Shared pieces of the Dagster assets: the config resource and the source partitions.
+
+Asset modules in this package each expose ``ASSETS``, ``CHECKS`` and ``SENSORS`` lists;
+``finevla_pipeline.definitions`` collects them. Asset bodies stay thin: they load inputs,
+call library code, write outputs through ``finevla_pipeline.storage`` and return
+``MaterializeResult(metadata=...)``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+import dagster as dg
+import polars as pl
+
+from finevla_pipeline.config import Config, SourceConfig, config_path_from_env, load_config
+from finevla_pipeline.storage import DataRoot
+
+
+def _source_names() -> list[str]:
+    try:
+        return [s.name for s in load_config().sources]
+    except Exception as err:  # surfaced when the code location loads
+        raise RuntimeError(f"cannot build source partitions: {err}") from err
+
+
+source_partitions = dg.StaticPartitionsDefinition(_source_names())
+
+
+class FineVLAResource(dg.ConfigurableResource):
+    """Gives assets the validated config and the data-root layout."""
+
+    config_path: str = ""  # empty: $FINEVLA_CONFIG or the repository's finevla.yaml
+
+    def config(self) -> Config:
+        return load_config(self.config_path or config_path_from_env())
+
+    def source(self, name: str) -> SourceConfig:
+        return self.config().source(name)
+
+    def root(self) -> DataRoot:
+        return DataRoot(self.config().root)
+
+
+@contextmanager
+def timed() -> Iterator[dict[str, float]]:
+    """``with timed() as t: ...`` then ``t["seconds"]``."""
+    out: dict[str, float] = {}
+    t0 = time.perf_counter()
+    try:
+        yield out
+    finally:
+        out["seconds"] = round(time.perf_counter() - t0, 3)
+
+
+def md_preview(df: pl.DataFrame, rows: int = 10) -> dg.MetadataValue:
+    """A markdown table of the first rows (list columns shortened)."""
+    if df.height == 0:
+        return dg.MetadataValue.md("_(empty)_")
+    head = df.head(rows)
+    cols = head.columns
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for row in head.iter_rows():
+        cells = []
+        for v in row:
+            s = str(v)
+            cells.append((s[:40] + "…") if len(s) > 41 else s)
+        lines.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
+    return dg.MetadataValue.md("\n".join(lines))
+
+
+def counts_by(df: pl.DataFrame, col: str) -> dict[str, Any]:
+    if df.height == 0 or col not in df.columns:
+        return {}
+    return {str(k): int(v) for k, v in df.group_by(col).len().sort(col).iter_rows()}
