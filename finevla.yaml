@@ -12,6 +12,18 @@ sources:
       seed: 0
       cameras: [base_camera]
       image_size: 128
+      tasks: [FineVLA-Color-v1, FineVLA-Approach-v1, FineVLA-Rotate-v1, FineVLA-Stack-v1]
+
+  # The two-arm task of the suite (a source has one field map, so it is its own source).
+  - name: sim_bimanual
+    format: maniskill
+    preset: maniskill_two_panda_eef
+    sim:
+      episodes_per_variant: 6
+      seed: 0
+      cameras: [base_camera]
+      image_size: 128
+      tasks: [FineVLA-Arm-v1]
 
   # Real Unitree G1 recordings (LeRobot v2.1, converted to v3.0 into the data root).
   - name: g1
