@@ -150,7 +150,8 @@ def test_every_action_tag_round_trips(action_tag: str, frame: str) -> None:
 
 
 @pytest.mark.parametrize("preset", ["aloha_14", "bridge_eef_delta_euler", "droid_eef_abs",
-                                    "g1_inspire_26"])
+                                    "g1_inspire_26", "maniskill_panda_eef",
+                                    "maniskill_two_panda_eef"])
 def test_presets_round_trip_through_episode_vectors(preset: str) -> None:
     fm = load_preset(preset)
     rng = np.random.default_rng(3)
