@@ -164,6 +164,8 @@ class VLMSpec(_Strict):
     temperature: float = 0.0
     max_tokens: int = 2048
     mode: Literal["vlm", "hybrid"] = "hybrid"
+    backoff_s: float = 0.5  # first retry wait (doubles, jittered; Retry-After honoured)
+    contact_sheets: bool = False  # send timestamped contact sheets instead of single frames
 
 
 class SourceConfig(_Strict):
