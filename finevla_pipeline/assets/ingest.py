@@ -1,0 +1,116 @@
+"""Ingest and canonical assets (per source partition).
+
+- ``raw_episodes``: the source as a LeRobot v3.0 dataset (v3.0 in place, v2.1 converted
+  into ``raw/<source>/dataset``, maniskill generated) + ``raw/<source>/index.parquet``.
+- ``canonical_episodes``: ``canonical/<source>/frames.parquet`` + ``episodes.parquet``,
+  with three asset checks (unit quaternions, no NaN/inf, every raw episode exactly once).
+
+Bodies are thin: the work is in ``finevla_pipeline.sources`` and ``finevla_pipeline.canonical``.
+The checks are declared as ``check_specs`` on the asset and evaluated in the same step, so
+they run for every partition materialized.
+"""
+
+
+import dagster as dg
+import polars as pl
+
+from finevla_pipeline.assets.common import (
+    FineVLAResource,
+    counts_by,
+    md_preview,
+    source_partitions,
+    timed,
+)
+from finevla_pipeline.canonical import checks
+from finevla_pipeline.storage import atomic_dir, write_parquet
+
+CHECK_NAMES = ("unit_quaternions", "all_finite", "episodes_complete")
+
+
+@dg.asset(partitions_def=source_partitions, group_name="ingest", kinds={"lerobot", "parquet"},
+          description="Source as a LeRobot v3.0 dataset + raw/<source>/index.parquet.")
+def raw_episodes(context: dg.AssetExecutionContext, finevla: FineVLAResource
+                 ) -> dg.MaterializeResult:
+    from finevla_pipeline.sources import prepare_source  # noqa: PLC0415
+    from finevla_pipeline.sources.lerobot import build_index  # noqa: PLC0415
+
+    cfg, root = finevla.config(), finevla.root()
+    src = cfg.source(context.partition_key)
+    with timed() as t:
+        dataset_dir = prepare_source(cfg, src, root)
+        index = build_index(dataset_dir, src.name)
+        path = write_parquet(index, root.raw_index(src.name))
+    context.log.info(f"{src.name}: {index.height} episodes from {dataset_dir}")
+    return dg.MaterializeResult(metadata={
+        "episodes": index.height,
+        "frames": int(index["length"].sum()) if index.height else 0,
+        "tasks": index["task"].n_unique() if index.height else 0,
+        "video_status": counts_by(index, "video_status"),
+        "dataset_dir": dg.MetadataValue.path(str(dataset_dir)),
+        "index": dg.MetadataValue.path(str(path)),
+        "seconds": t["seconds"],
+        "preview": md_preview(index.drop("dataset_dir")),
+    })
+
+
+def _check_results(index: pl.DataFrame, episodes: pl.DataFrame, frames: pl.DataFrame,
+                   field_map) -> list[dg.AssetCheckResult]:
+    out = []
+    for name, (passed, meta) in (
+        ("unit_quaternions", checks.unit_quaternions(frames, field_map)),
+        ("all_finite", checks.all_finite(frames)),
+        ("episodes_complete", checks.episodes_complete(index, episodes, frames)),
+    ):
+        out.append(dg.AssetCheckResult(check_name=name, passed=bool(passed),
+                                       metadata={k: dg.MetadataValue.json(v) if
+                                                 isinstance(v, list | dict) else v
+                                                 for k, v in meta.items()}))
+    return out
+
+
+@dg.asset(partitions_def=source_partitions, group_name="canonical", deps=[raw_episodes],
+          kinds={"parquet"},
+          check_specs=[dg.AssetCheckSpec(n, asset="canonical_episodes") for n in CHECK_NAMES],
+          description="Canonical frames + per-episode quality figures and gate verdicts.")
+def canonical_episodes(context: dg.AssetExecutionContext, finevla: FineVLAResource
+                       ) -> dg.MaterializeResult:
+    from finevla_pipeline.canonical.pipeline import canonicalize_source  # noqa: PLC0415
+
+    cfg, root = finevla.config(), finevla.root()
+    src = cfg.source(context.partition_key)
+    index_path = root.raw_index(src.name)
+    if not index_path.is_file():
+        raise FileNotFoundError(f"{index_path}: not found; materialize raw_episodes "
+                                f"for partition {src.name!r} first")
+    index = pl.read_parquet(index_path)
+    field_map = cfg.field_map(src)
+    with timed() as t:
+        dataset_dir = index["dataset_dir"][0] if index.height else str(root.raw_dataset_dir(src.name))
+        frames, episodes = canonicalize_source(dataset_dir, index, field_map, src.thresholds,
+                                               src.name)
+        with atomic_dir(root.canonical_dir(src.name)) as tmp:
+            write_parquet(frames, tmp / "frames.parquet")
+            write_parquet(episodes, tmp / "episodes.parquet")
+    kept = episodes.filter(pl.col("kept"))
+    context.log.info(f"{src.name}: kept {kept.height}/{episodes.height} episodes")
+    return dg.MaterializeResult(
+        metadata={
+            "episodes": episodes.height, "kept": kept.height,
+            "rejected": episodes.height - kept.height,
+            "frames": frames.height,
+            "rejected_by_reason": counts_by(episodes.filter(~pl.col("kept")), "reason_code"),
+            "video_status": counts_by(episodes, "video_status"),
+            "mean_sq_jerk_median": float(kept["mean_sq_jerk"].median() or 0.0)
+            if kept.height else 0.0,
+            "frames_path": dg.MetadataValue.path(str(root.canonical_frames(src.name))),
+            "episodes_path": dg.MetadataValue.path(str(root.canonical_episodes(src.name))),
+            "seconds": t["seconds"],
+            "preview": md_preview(episodes.drop("task")),
+        },
+        check_results=_check_results(index, episodes, frames, field_map),
+    )
+
+
+ASSETS = [raw_episodes, canonical_episodes]
+CHECKS: list = []  # the canonical checks are check_specs of canonical_episodes (above)
+SENSORS: list = []
