@@ -1,0 +1,113 @@
+"""Human verification assets (SPEC §7): the review queue, the verified table, the FG export
+and a sensor that re-materializes ``verified_annotations`` for sources with new verdicts."""
+
+
+import json
+
+import dagster as dg
+
+from finevla_pipeline.assets.common import (
+    FineVLAResource,
+    counts_by,
+    md_preview,
+    source_partitions,
+    timed,
+)
+from finevla_pipeline.review import service
+from finevla_pipeline.storage import atomic_dir, write_parquet
+
+# upstream assets of the annotation and dedupe stages (drafts/<s>.parquet, clusters/<s>.parquet)
+UPSTREAM = [dg.AssetKey("drafts"), dg.AssetKey("clusters")]
+
+
+@dg.asset(partitions_def=source_partitions, group_name="review", deps=UPSTREAM,
+          description="Drafts imported into the review store (idempotent); the sim source is "
+                      "reviewed by the sim oracle.")
+def review_queue(context: dg.AssetExecutionContext, finevla: FineVLAResource
+                 ) -> dg.MaterializeResult:
+    cfg = finevla.config()
+    src = cfg.source(context.partition_key)
+    store = service.open_store(cfg)
+    try:
+        with timed() as t:
+            report = service.import_source(store, cfg, src)
+        progress = store.progress(src.name)
+    finally:
+        store.dispose()
+    return dg.MaterializeResult(metadata={
+        "import": dg.MetadataValue.json(report), **{k: int(v) for k, v in progress.items()},
+        "seconds": t["seconds"]})
+
+
+@dg.asset(partitions_def=source_partitions, group_name="review", deps=[review_queue],
+          description="Approved records only (final steps, per-dimension verdicts, reviewer, "
+                      "time, edit distance) plus propagation to cluster members.")
+def verified_annotations(context: dg.AssetExecutionContext, finevla: FineVLAResource
+                         ) -> dg.MaterializeResult:
+    cfg = finevla.config()
+    src = cfg.source(context.partition_key)
+    store = service.open_store(cfg)
+    try:
+        df = service.build_verified(store, cfg, src)
+    finally:
+        store.dispose()
+    path = write_parquet(df, finevla.root().verified(src.name))
+    return dg.MaterializeResult(metadata={
+        "path": str(path), "rows": df.height, "by_provenance": dg.MetadataValue.json(
+            counts_by(df, "provenance")),
+        "by_decision": dg.MetadataValue.json(counts_by(df, "decision")),
+        "by_reviewer": dg.MetadataValue.json(counts_by(df, "reviewer")),
+        "mean_edit_distance": float(df["edit_distance"].mean() or 0.0) if df.height else 0.0,
+        "preview": md_preview(df.select("episode_id", "provenance", "reviewer", "decision",
+                                        "edit_distance", "dtw_distance", "steps_json"))})
+
+
+@dg.asset(partitions_def=source_partitions, group_name="review", deps=[verified_annotations],
+          description="LeRobot v3.0 copy of the source dataset with the FG instruction per "
+                      "frame next to the original task.")
+def fg_lerobot_dataset(context: dg.AssetExecutionContext, finevla: FineVLAResource
+                       ) -> dg.MaterializeResult:
+    import polars as pl
+
+    from finevla_pipeline.review.export import export_fg
+
+    cfg = finevla.config()
+    src = cfg.source(context.partition_key)
+    verified = pl.read_parquet(finevla.root().verified(src.name))
+    out = service.export_dir(cfg, src.name)
+    with atomic_dir(out) as tmp:
+        counts = export_fg(service.dataset_dir(cfg, src), verified, tmp / "lerobot",
+                           repo_id=f"finevla/{src.name}_fg")
+    return dg.MaterializeResult(metadata={"path": str(out / "lerobot"), **counts})
+
+
+@dg.sensor(asset_selection=[verified_annotations], minimum_interval_seconds=30,
+           default_status=dg.DefaultSensorStatus.RUNNING,
+           description="Polls the review store; requests verified_annotations for every "
+                       "source with verdicts newer than the cursor.")
+def review_verdicts_sensor(context: dg.SensorEvaluationContext, finevla: FineVLAResource
+                           ) -> dg.SensorResult:
+    cfg = finevla.config()
+    store = service.open_store(cfg)
+    try:
+        marks = store.verdict_marks()
+    finally:
+        store.dispose()
+    return sensor_result(marks, context.cursor, source_partitions.get_partition_keys())
+
+
+def sensor_result(marks: dict[str, int], cursor: str | None,
+                  known: list[str]) -> dg.SensorResult:
+    """Run requests for sources whose newest verdict id passed the cursor (pure function)."""
+    seen: dict[str, int] = json.loads(cursor) if cursor else {}
+    requests = [dg.RunRequest(partition_key=s, run_key=f"verified:{s}:{m}")
+                for s, m in sorted(marks.items()) if s in known and m > seen.get(s, 0)]
+    if not requests:
+        return dg.SensorResult(run_requests=[], skip_reason="no new verdicts")
+    return dg.SensorResult(run_requests=requests, cursor=json.dumps({**seen, **marks},
+                                                                    sort_keys=True))
+
+
+ASSETS = [review_queue, verified_annotations, fg_lerobot_dataset]
+CHECKS: list = []
+SENSORS = [review_verdicts_sensor]

@@ -1,0 +1,163 @@
+"""Reviewer accounts, sessions, bearer tokens and CSRF tokens.
+
+* Passwords: argon2id (argon2-cffi defaults).
+* Browser sessions: a random 32-byte id in an ``HttpOnly; SameSite=Strict`` cookie; only its
+  sha256 is stored, with an expiry and a per-session CSRF token.
+* API clients: ``Authorization: Bearer <token>``; the token is shown once by
+  ``finevla review add-reviewer NAME --token`` and only its sha256 is stored.
+* CSRF: every form post carries the session's token (``csrf_token`` field or
+  ``X-CSRF-Token`` header), compared in constant time. The login form, which has no session
+  yet, carries a token signed with the store's secret and bound to a pre-login cookie.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import hashlib
+import hmac
+import secrets
+from dataclasses import dataclass
+
+from argon2 import PasswordHasher
+from argon2.exceptions import InvalidHashError, VerificationError
+from itsdangerous import BadSignature, URLSafeTimedSerializer
+from sqlalchemy import delete, select
+
+from finevla_pipeline.review.store import Reviewer, ReviewStore, WebSession, utcnow
+
+_hasher = PasswordHasher()
+NAME_RE = r"^[A-Za-z0-9_.-]{2,64}$"
+SESSION_HOURS = 12.0
+
+
+def sha256(text: str) -> str:
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def hash_password(password: str) -> str:
+    return _hasher.hash(password)
+
+
+def verify_password(password_hash: str, password: str) -> bool:
+    try:
+        return _hasher.verify(password_hash, password)
+    except (VerificationError, InvalidHashError):
+        return False
+
+
+@dataclass(frozen=True)
+class Principal:
+    reviewer_id: int
+    name: str
+    csrf_token: str | None  # None for bearer-token clients (no cookie, no CSRF exposure)
+
+
+def add_reviewer(store: ReviewStore, name: str, password: str, *, with_token: bool = False,
+                 is_bot: bool = False, replace: bool = False) -> str | None:
+    """Create (or with ``replace`` reset) an account; returns the bearer token if asked for."""
+    import re
+
+    if not re.match(NAME_RE, name):
+        raise ValueError(f"reviewer name {name!r}: use 2-64 letters, digits, '_', '.', '-'")
+    if len(password) < 8 and not is_bot:
+        raise ValueError(f"password for {name!r}: at least 8 characters, got {len(password)}")
+    token = secrets.token_urlsafe(32) if with_token else None
+    with store.session() as s:
+        rv = s.scalar(select(Reviewer).where(Reviewer.name == name))
+        if rv is not None and not replace:
+            raise ValueError(f"reviewer {name!r} already exists (use --reset to change it)")
+        if rv is None:
+            rv = Reviewer(name=name, password_hash="", is_bot=is_bot)
+            s.add(rv)
+        rv.password_hash = hash_password(password)
+        rv.active = True
+        if token:
+            rv.token_hash = sha256(token)
+        store.audit(s, "cli", "reset_reviewer" if replace else "add_reviewer", name=name,
+                    token=bool(token))
+        s.commit()
+    return token
+
+
+def ensure_bot(store: ReviewStore, name: str) -> None:
+    """An account for an automated reviewer that cannot log in (random password)."""
+    with store.session() as s:
+        if s.scalar(select(Reviewer).where(Reviewer.name == name)) is not None:
+            return
+    add_reviewer(store, name, secrets.token_urlsafe(32), is_bot=True)
+
+
+def login(store: ReviewStore, name: str, password: str) -> tuple[str, Principal] | None:
+    """Check credentials; on success create a session and return (cookie value, principal)."""
+    with store.session() as s:
+        rv = s.scalar(select(Reviewer).where(Reviewer.name == name))
+        ok = rv is not None and rv.active and not rv.is_bot and \
+            verify_password(rv.password_hash, password)
+        if rv is None:
+            verify_password(_DUMMY_HASH, password)  # same cost for unknown names
+        store.audit(s, name[:64], "login" if ok else "login_failed")
+        if not ok:
+            s.commit()
+            return None
+        assert rv is not None
+        sid, csrf = secrets.token_urlsafe(32), secrets.token_urlsafe(32)
+        s.execute(delete(WebSession).where(WebSession.expires < utcnow()))
+        s.add(WebSession(id_hash=sha256(sid), reviewer_id=rv.id, csrf_token=csrf,
+                         expires=utcnow() + dt.timedelta(hours=SESSION_HOURS)))
+        s.commit()
+        return sid, Principal(rv.id, rv.name, csrf)
+
+
+_DUMMY_HASH = hash_password("not-a-real-password")
+
+
+def logout(store: ReviewStore, sid: str) -> None:
+    with store.session() as s:
+        s.execute(delete(WebSession).where(WebSession.id_hash == sha256(sid)))
+        s.commit()
+
+
+def principal_from_session(store: ReviewStore, sid: str | None) -> Principal | None:
+    if not sid:
+        return None
+    with store.session() as s:
+        ws = s.get(WebSession, sha256(sid))
+        if ws is None or ws.expires < utcnow():
+            return None
+        rv = s.get(Reviewer, ws.reviewer_id)
+        if rv is None or not rv.active:
+            return None
+        return Principal(rv.id, rv.name, ws.csrf_token)
+
+
+def principal_from_token(store: ReviewStore, token: str | None) -> Principal | None:
+    if not token:
+        return None
+    with store.session() as s:
+        rv = s.scalar(select(Reviewer).where(Reviewer.token_hash == sha256(token)))
+        if rv is None or not rv.active:
+            return None
+        return Principal(rv.id, rv.name, None)
+
+
+def csrf_ok(expected: str | None, given: str | None) -> bool:
+    return bool(expected) and bool(given) and hmac.compare_digest(str(expected), str(given))
+
+
+class LoginCsrf:
+    """Signed double-submit token for the login form (no session exists yet)."""
+
+    def __init__(self, secret: str):
+        self._s = URLSafeTimedSerializer(secret, salt="finevla-login")
+
+    def issue(self) -> tuple[str, str]:
+        nonce = secrets.token_urlsafe(16)
+        return nonce, self._s.dumps(nonce)
+
+    def check(self, nonce: str | None, token: str | None, max_age_s: int = 3600) -> bool:
+        if not nonce or not token:
+            return False
+        try:
+            return hmac.compare_digest(self._s.loads(token, max_age=max_age_s), nonce)
+        except BadSignature:
+            return False
