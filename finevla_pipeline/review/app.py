@@ -20,7 +20,7 @@ from fastapi.templating import Jinja2Templates
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from finevla_pipeline.review import security
-from finevla_pipeline.review.dimensions import DIMENSIONS, DIMENSION_KEYS, VerdictError
+from finevla_pipeline.review.dimensions import DIMENSION_KEYS, DIMENSIONS, VerdictError
 from finevla_pipeline.review.media import item_videos
 from finevla_pipeline.review.store import Item, ReviewStore, utcnow
 
@@ -324,8 +324,11 @@ def _add_api(app: FastAPI, store: ReviewStore, principal: Any, check_csrf: Any, 
             body = await request.json()
         except ValueError:
             raise HTTPException(400, "expected a JSON body") from None
-        if not isinstance(body, dict) or not isinstance(body.get("version"), int):
-            raise HTTPException(400, "expected {action, version, steps, verdicts, note}")
+        if not isinstance(body, dict) or not isinstance(body.get("version"), int) or \
+                not isinstance(body.get("steps"), (list, dict, type(None))) or \
+                not isinstance(body.get("verdicts") or {}, dict):
+            raise HTTPException(400, "expected {action, version: int, steps: list|null, "
+                                     "verdicts: {dimension: pass|fail|na}, note}")
         try:
             res = store.decide(it.id, p.name, str(body.get("action", "")),
                                base_version=body["version"], steps=body.get("steps"),

@@ -71,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
         store.dispose()
 
 
-def _run(args: argparse.Namespace, cfg, store, service) -> int:  # noqa: ANN001
+def _run(args: argparse.Namespace, cfg, store, service) -> int:
     if args.cmd == "add-reviewer":
         from finevla_pipeline.review.security import add_reviewer
 

@@ -69,5 +69,5 @@ def export_fg(dataset_dir: Path, verified: pl.DataFrame, out_dir: Path,
                  output_dir=out_dir, repo_id=repo_id)
     labelled = sorted(e for e in per_ep if e in set(ep_of_frame.tolist()))
     return {"episodes": int(src.meta.total_episodes), "labelled_episodes": len(labelled),
-            "frames": int(len(ep_of_frame)),
+            "frames": len(ep_of_frame),
             "labelled_frames": int(np.isin(ep_of_frame, labelled).sum())}

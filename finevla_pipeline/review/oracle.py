@@ -1,8 +1,10 @@
 """The sim oracle reviewer (reviewer ``sim-oracle``), for ``format: maniskill`` sources only.
 
 The simulator knows what happened in each episode: ``ground_truth.parquet`` in the sim
-dataset directory (written by ``finevla_policy.sim``) gives every episode's variant, its FG
-instruction and, where recorded, ground-truth steps. The oracle checks each pending draft of
+dataset directory (``finevla_policy.sim.recording.ground_truth_row``) gives every episode's
+variant and its FG instruction (``fg_instruction``; its ``steps`` column holds structured step
+records, not texts, so the oracle's ground-truth steps are the instruction's clauses, or a
+``steps_json`` text column where one exists). The oracle checks each pending draft of
 the sim source against it on the seven dimensions, from the facts both texts state (colours
 and objects, acting arm, contact/approach region, rotation direction, end state, order of the
 primitives), and then approves the draft as written or corrects it to the ground-truth steps.
@@ -71,7 +73,7 @@ def check_draft(draft: str, truth: str) -> dict[str, str]:
     dc, tc = dw & set(COLOURS), tw & set(COLOURS)
     do, to = dw & set(OBJECTS), tw & set(OBJECTS)
     v: dict[str, str] = {}
-    v["object_identity"] = "pass" if tc <= dc and dc <= tc else "fail"
+    v["object_identity"] = "pass" if tc <= dc <= tc else "fail"
     ta, da = _arms(truth), _arms(draft)
     v["actor_identity"] = "na" if not ta and not da else ("pass" if ta == da else "fail")
     tcon = tw & set(CONTACT)

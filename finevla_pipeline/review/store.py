@@ -15,10 +15,8 @@ from pathlib import Path
 from typing import Any
 
 from sqlalchemy import (
-    JSON,
     Boolean,
     DateTime,
-    Float,
     ForeignKey,
     Integer,
     String,
@@ -31,6 +29,7 @@ from sqlalchemy import (
     update,
 )
 from sqlalchemy.engine import Engine
+from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, sessionmaker
 
 from finevla_pipeline.review.dimensions import DIMENSION_KEYS, VerdictError, check_verdicts
@@ -42,7 +41,7 @@ def utcnow() -> dt.datetime:
 
 
 class Base(DeclarativeBase):
-    type_annotation_map = {dict[str, Any]: JSON}
+    pass
 
 
 class Reviewer(Base):
@@ -210,7 +209,7 @@ class ReviewStore:
             s.add(Setting(key=key, value=str(default_factory())))
             try:
                 s.commit()
-            except Exception:  # another process created it first: read theirs
+            except IntegrityError:  # another process created it first: read theirs
                 s.rollback()
             return s.get(Setting, key).value  # type: ignore[union-attr]
 

@@ -102,7 +102,7 @@ def write_tables(root: DataRoot, source: str, dataset_dir: Path) -> None:
 
 @pytest.fixture
 def env(tmp_path: Path, dataset_template: Path) -> Env:
-    ds = tmp_path / "real_dataset"
+    ds = tmp_path / "g1_dataset"
     shutil.copytree(dataset_template, ds)
     sim_ds = tmp_path / "data" / "raw" / "sim" / "dataset"
     shutil.copytree(dataset_template, sim_ds)
@@ -111,14 +111,14 @@ def env(tmp_path: Path, dataset_template: Path) -> Env:
         "data_root": "data",
         "sources": [
             {"name": "sim", "format": "maniskill", "preset": "g1_inspire_26"},
-            {"name": "real", "format": "lerobot", "path": str(ds), "preset": "g1_inspire_26",
+            {"name": "g1", "format": "lerobot", "path": str(ds), "preset": "g1_inspire_26",
              "propagate_max_distance": 1.0},
         ],
         "review": {"lease_minutes": 20.0},
     }))
     cfg = load_config(cfg_path)
     root = DataRoot(cfg.root)
-    write_tables(root, "real", ds)
+    write_tables(root, "g1", ds)
     write_tables(root, "sim", sim_ds)
     return Env(cfg, root, ds, cfg_path)
 
@@ -145,7 +145,7 @@ def server(env: Env):
     from finevla_pipeline.review.security import add_reviewer
 
     store = env.store()
-    import_drafts(store, env.root, "real")
+    import_drafts(store, env.root, "g1")
     add_reviewer(store, "alice", "alice-password", with_token=False)
     add_reviewer(store, "bob", "bob-password-1")
     port = free_port()

@@ -55,8 +55,8 @@ def test_login_list_lease_edit_approve_reject(server) -> None:
     assert listing["progress"] == {"total": 3, "done": 0, "pending": 3, "approved": 0,
                                    "rejected": 0}
     queue = c.get("/")
-    assert "real/0" in queue.text and 'class="bar"' in queue.text
-    i0, i1, i2 = (item_id(c, f"real/{k}") for k in range(3))
+    assert "g1/0" in queue.text and 'class="bar"' in queue.text
+    i0, i1, i2 = (item_id(c, f"g1/{k}") for k in range(3))
     lease = c.post(f"/api/items/{i0}/lease", headers=h)
     assert lease.status_code == 200 and lease.json()["item"]["lease_owner"] == "alice"
     one = c.get(f"/api/items/{i0}").json()
@@ -85,7 +85,7 @@ def test_login_list_lease_edit_approve_reject(server) -> None:
         "note": "the lift never happens"})
     assert r.status_code == 200 and r.json()["item"]["status"] == "rejected"
     dash = c.get("/api/dashboard").json()
-    assert dash["sources"]["real"] == {"pending": 0, "approved": 2, "rejected": 1}
+    assert dash["sources"]["g1"] == {"pending": 0, "approved": 2, "rejected": 1}
     assert dash["reviewers"]["alice"] == {"approved": 1, "corrected": 1, "rejected": 1,
                                           "refused": 0}
     assert "alice" in c.get("/dashboard").text
@@ -112,12 +112,12 @@ def test_every_route_refuses_unauthenticated(server) -> None:
             assert r.status_code in (401, 303), (method, path, r.status_code)
             if r.status_code == 303:
                 assert r.headers["location"] == "/login"
-            assert "real/" not in r.text and len(r.content) < 200
+            assert "g1/" not in r.text and len(r.content) < 200
 
 
 def test_post_without_csrf_is_refused(server) -> None:
     c, csrf = login(server.url, "alice", "alice-password")
-    i0 = item_id(c, "real/0")
+    i0 = item_id(c, "g1/0")
     form = {"version": "1", "action": "approve", **{f"verdict_{k}": "pass" for k in DIMENSION_KEYS}}
     assert c.post(f"/items/{i0}/decision", data=form).status_code == 403
     assert c.post(f"/items/{i0}/decision", data={**form, "csrf_token": "x" + csrf}
@@ -137,7 +137,7 @@ def test_path_traversal_gets_404_and_reads_nothing(server, monkeypatch) -> None:
     import pathlib
 
     c, csrf = login(server.url, "alice", "alice-password")
-    i0 = item_id(c, "real/0")
+    i0 = item_id(c, "g1/0")
     opened: list[str] = []
     real_open = builtins.open
     monkeypatch.setattr(builtins, "open", lambda f, *a, **k: (opened.append(str(f)),
@@ -155,7 +155,7 @@ def test_path_traversal_gets_404_and_reads_nothing(server, monkeypatch) -> None:
             assert b"root:" not in body
         code, _ = raw_request(server.url, "POST", f"/api/items/{b}/lease", hdr)
         assert code == 404
-    for q in ("../../etc/passwd", "/etc/passwd", "real/../../x"):
+    for q in ("../../etc/passwd", "/etc/passwd", "g1/../../x"):
         assert c.get("/api/items", params={"source": q}).status_code == 404
         assert c.get("/", params={"source": q}).status_code == 404
         assert c.get("/api/items", params={"status": q}).status_code == 404
@@ -165,7 +165,7 @@ def test_path_traversal_gets_404_and_reads_nothing(server, monkeypatch) -> None:
 
 def test_video_is_served_with_ranges(server) -> None:
     c, _ = login(server.url, "alice", "alice-password")
-    i0 = item_id(c, "real/0")
+    i0 = item_id(c, "g1/0")
     full = c.get(f"/items/{i0}/video/0")
     assert full.status_code == 200 and full.headers["accept-ranges"] == "bytes"
     assert full.headers["content-type"] == "video/mp4" and full.content[4:8] == b"ftyp"
@@ -178,14 +178,14 @@ def test_bearer_token_client_needs_no_csrf(server) -> None:
     token = add_reviewer(server.store, "robot-api", "robot-password", with_token=True)
     c = httpx.Client(base_url=server.url, headers={"Authorization": f"Bearer {token}"})
     assert c.get("/api/me").json() == {"name": "robot-api"}
-    i1 = item_id(c, "real/1")
+    i1 = item_id(c, "g1/1")
     assert c.post(f"/api/items/{i1}/lease").status_code == 200
 
 
 def test_two_reviewers_race_one_wins_both_audited(server) -> None:
     a, csrf_a = login(server.url, "alice", "alice-password")
     b, csrf_b = login(server.url, "bob", "bob-password-1")
-    i0 = item_id(a, "real/0")
+    i0 = item_id(a, "g1/0")
     # both open the item: alice gets the lease, bob is told who holds it
     assert a.post(f"/api/items/{i0}/lease", headers={"X-CSRF-Token": csrf_a}).status_code == 200
     told = b.post(f"/api/items/{i0}/lease", headers={"X-CSRF-Token": csrf_b})

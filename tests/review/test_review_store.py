@@ -24,38 +24,38 @@ def _item(store: ReviewStore, eid: str) -> Item:
 
 def test_import_is_idempotent_and_keeps_verdicts(env) -> None:
     store = env.store()
-    r1 = import_drafts(store, env.root, "real")
+    r1 = import_drafts(store, env.root, "g1")
     assert (r1.inserted, r1.skipped_failed) == (3, 1)  # the failed draft is not reviewable
-    r2 = import_drafts(store, env.root, "real")
+    r2 = import_drafts(store, env.root, "g1")
     assert (r2.inserted, r2.updated, r2.unchanged) == (0, 0, 3)
-    it0 = _item(store, "real/0")
+    it0 = _item(store, "g1/0")
     assert it0.cluster_size == 3 and it0.is_representative and it0.cameras
     assert store.decide(it0.id, "alice", "approve", base_version=it0.version, steps=None,
                         verdicts=ALL_PASS).ok
     # a new draft for every episode: the decided one keeps its verdict, pending ones update
-    drafts = pl.read_parquet(env.root.drafts("real")).with_columns(
+    drafts = pl.read_parquet(env.root.drafts("g1")).with_columns(
         pl.lit(json.dumps({"Step1": "A different draft."})).alias("steps_json"))
-    write_parquet(drafts, env.root.drafts("real"))
-    r3 = import_drafts(store, env.root, "real")
+    write_parquet(drafts, env.root.drafts("g1"))
+    r3 = import_drafts(store, env.root, "g1")
     assert (r3.inserted, r3.updated, r3.kept_verdict) == (0, 2, 1)
     assert len(store.queue(status=None)) == 3
-    again = _item(store, "real/0")
+    again = _item(store, "g1/0")
     assert again.status == "approved" and again.final_steps == it0.draft_steps
-    assert _item(store, "real/1").version == 2
-    assert _item(store, "real/1").draft_steps == {"Step1": "A different draft."}
+    assert _item(store, "g1/1").version == 2
+    assert _item(store, "g1/1").draft_steps == {"Step1": "A different draft."}
 
 
 def test_queue_orders_by_cluster_size(env) -> None:
     store = env.store()
-    import_drafts(store, env.root, "real")
+    import_drafts(store, env.root, "g1")
     sizes = [it.cluster_size for it in store.queue()]
     assert sizes == sorted(sizes, reverse=True) and sizes[0] == 3
 
 
 def test_verdict_rules(env) -> None:
     store = env.store()
-    import_drafts(store, env.root, "real")
-    it = _item(store, "real/0")
+    import_drafts(store, env.root, "g1")
+    it = _item(store, "g1/0")
     with pytest.raises(VerdictError, match="no verdict for: hallucinated_events"):
         store.decide(it.id, "alice", "approve", base_version=1, steps=None,
                      verdicts={k: "pass" for k in DIMENSION_KEYS[:-1]})
@@ -86,8 +86,8 @@ def test_edit_distance_and_normalize() -> None:
 
 def test_lease_expiry_and_version_conflict(env) -> None:
     store = env.store()
-    import_drafts(store, env.root, "real")
-    it = _item(store, "real/1")
+    import_drafts(store, env.root, "g1")
+    it = _item(store, "g1/1")
     assert store.acquire_lease(it.id, "alice").ok
     held = store.acquire_lease(it.id, "bob")
     assert not held.ok and "leased by alice" in held.message
