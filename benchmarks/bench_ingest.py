@@ -26,10 +26,10 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from finevla_pipeline.canonical.pipeline import canonicalize_source  # noqa: E402
-from finevla_pipeline.config import Thresholds, load_preset  # noqa: E402
-from finevla_pipeline.sources.lerobot import build_index, prepare_lerobot  # noqa: E402
-from finevla_pipeline.sources.synthetic import (  # noqa: E402
+from finevla_pipeline.canonical.pipeline import canonicalize_source
+from finevla_pipeline.config import Thresholds, load_preset
+from finevla_pipeline.sources.lerobot import build_index, prepare_lerobot
+from finevla_pipeline.sources.synthetic import (
     SyntheticSpec,
     default_field_map,
     write_dataset,

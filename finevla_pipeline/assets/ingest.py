@@ -31,8 +31,8 @@ CHECK_NAMES = ("unit_quaternions", "all_finite", "episodes_complete")
           description="Source as a LeRobot v3.0 dataset + raw/<source>/index.parquet.")
 def raw_episodes(context: dg.AssetExecutionContext, finevla: FineVLAResource
                  ) -> dg.MaterializeResult:
-    from finevla_pipeline.sources import prepare_source  # noqa: PLC0415
-    from finevla_pipeline.sources.lerobot import build_index  # noqa: PLC0415
+    from finevla_pipeline.sources import prepare_source
+    from finevla_pipeline.sources.lerobot import build_index
 
     cfg, root = finevla.config(), finevla.root()
     src = cfg.source(context.partition_key)
@@ -74,7 +74,7 @@ def _check_results(index: pl.DataFrame, episodes: pl.DataFrame, frames: pl.DataF
           description="Canonical frames + per-episode quality figures and gate verdicts.")
 def canonical_episodes(context: dg.AssetExecutionContext, finevla: FineVLAResource
                        ) -> dg.MaterializeResult:
-    from finevla_pipeline.canonical.pipeline import canonicalize_source  # noqa: PLC0415
+    from finevla_pipeline.canonical.pipeline import canonicalize_source
 
     cfg, root = finevla.config(), finevla.root()
     src = cfg.source(context.partition_key)

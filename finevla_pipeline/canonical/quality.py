@@ -56,7 +56,7 @@ class VideoReader:
 
     def __post_init__(self) -> None:
         if self.backend is None:
-            from lerobot.utils.import_utils import get_safe_default_video_backend  # noqa: PLC0415
+            from lerobot.utils.import_utils import get_safe_default_video_backend
 
             self.backend = get_safe_default_video_backend()
 
@@ -64,7 +64,7 @@ class VideoReader:
         """Sorted presentation times (s) of every video packet of ``path``."""
         key = str(path)
         if key not in self._pts:
-            import av  # noqa: PLC0415
+            import av
 
             with av.open(key) as container:
                 stream = container.streams.video[0]
@@ -75,7 +75,7 @@ class VideoReader:
 
     def frames(self, path: Path, timestamps: list[float], tolerance_s: float) -> np.ndarray:
         """Decoded RGB frames ``uint8 (N, 3, H, W)`` at the given timestamps."""
-        from lerobot.datasets import video_utils as vu  # noqa: PLC0415
+        from lerobot.datasets import video_utils as vu
 
         if self.backend == "torchcodec":
             if self._decoders is None:
@@ -96,7 +96,7 @@ class VideoReader:
 def sample_times(from_ts: float, to_ts: float, sample_fps: float, fps: float) -> list[float]:
     """Timestamps at ``sample_fps`` inside ``[from_ts, to_ts)``, on the video's frame grid."""
     last = to_ts - 1.0 / fps
-    n = max(1, int(math.floor((last - from_ts) * sample_fps)) + 1)
+    n = max(1, math.floor((last - from_ts) * sample_fps) + 1)
     ts = from_ts + np.arange(n) / sample_fps
     ts = np.round(ts * fps) / fps  # snap to frame times
     return [float(t) for t in np.unique(np.clip(ts, from_ts, max(last, from_ts)))]

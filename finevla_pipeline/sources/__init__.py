@@ -20,17 +20,17 @@ def prepare_source(cfg: Config, src: SourceConfig, root: DataRoot) -> Path:
       ``root.raw_dataset_dir``.
     """
     if src.format == "lerobot":
-        from finevla_pipeline.sources.lerobot import prepare_lerobot  # noqa: PLC0415
+        from finevla_pipeline.sources.lerobot import prepare_lerobot
 
         path = cfg.source_path(src)
         assert path is not None  # the config requires a path for lerobot sources
         return prepare_lerobot(path, root.raw_dataset_dir(src.name), f"finevla/{src.name}"
                                ).dataset_dir
     if src.format == "maniskill":
-        from finevla_policy.sim.dataset import generate_dataset  # noqa: PLC0415
+        from finevla_policy.sim.dataset import generate_dataset
 
         if src.sim is None:
-            from finevla_pipeline.config import SimSpec  # noqa: PLC0415
+            from finevla_pipeline.config import SimSpec
 
             spec = SimSpec()
         else:

@@ -142,8 +142,8 @@ def _jsonable_stats(stats: dict) -> dict:
 
 
 def _video_stats(path: Path, length: int, fps: float) -> dict:
-    from lerobot.datasets.compute_stats import get_feature_stats  # noqa: PLC0415
-    from lerobot.datasets.video_utils import decode_video_frames  # noqa: PLC0415
+    from lerobot.datasets.compute_stats import get_feature_stats
+    from lerobot.datasets.video_utils import decode_video_frames
 
     n = min(length, 10)
     ts = [float(t) for t in np.linspace(0, (length - 1) / fps, n)]
@@ -155,7 +155,7 @@ def _video_stats(path: Path, length: int, fps: float) -> dict:
 def compute_episodes_stats(dataset_dir: Path, info: dict) -> list[dict]:
     """Per-episode stats in v2.1's ``episodes_stats.jsonl`` form, computed with LeRobot's
     ``compute_episode_stats`` (numeric features) and sampled frames (video features)."""
-    from lerobot.datasets.compute_stats import compute_episode_stats  # noqa: PLC0415
+    from lerobot.datasets.compute_stats import compute_episode_stats
 
     feats = info["features"]
     chunks = int(info.get("chunks_size", 1000))
@@ -217,7 +217,7 @@ def _marker(path: Path) -> dict:
 
 def convert_v21(src_dir: Path, out_dir: Path, repo_id: str) -> Prepared:
     """Copy ``src_dir`` (v2.1) to ``out_dir`` and convert it there; cached by content hash."""
-    from lerobot import __version__ as lerobot_version  # noqa: PLC0415
+    from lerobot import __version__ as lerobot_version
 
     h = source_hash(src_dir)
     mark = _marker(out_dir)
@@ -274,7 +274,7 @@ class LeRobotV3:
 
     @cached_property
     def meta(self):  # -> LeRobotDatasetMetadata
-        from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata  # noqa: PLC0415
+        from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
 
         info = read_info(self.dir)
         if info.get("codebase_version") != "v3.0":

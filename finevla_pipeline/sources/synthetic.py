@@ -91,7 +91,7 @@ def encode_slice(sl: SliceSpec, role: str, canon: np.ndarray) -> np.ndarray:
 
     Uses the canonical module's own inverse encoders, so every state and action tag works.
     """
-    from finevla_pipeline.canonical import canonicalize as cz  # noqa: PLC0415
+    from finevla_pipeline.canonical import canonicalize as cz
 
     if role == "state":
         return cz.encode_state(canon, sl)
@@ -144,8 +144,8 @@ def features(spec: SyntheticSpec) -> dict:
 def write_dataset(out_dir: str | Path, spec: SyntheticSpec | None = None,
                   repo_id: str = "finevla/synthetic") -> Path:
     """Write ``spec`` as a LeRobot v3.0 dataset at ``out_dir`` (replaced if present)."""
-    from lerobot.configs.video import RGBEncoderConfig  # noqa: PLC0415
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: PLC0415
+    from lerobot.configs.video import RGBEncoderConfig
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     spec = spec or SyntheticSpec()
     out = Path(out_dir)

@@ -1,3 +1,4 @@
+# ruff: noqa: F811  -- pytest fixtures imported from ingest_helpers
 """raw_episodes + canonical_episodes through Dagster: in process, and from the shell (slow)."""
 
 from __future__ import annotations
@@ -79,7 +80,7 @@ def test_rerun_is_byte_identical_and_failure_keeps_previous(
         assert _materialize(cfg, instance).success
         assert root.canonical_frames(PARTITION).read_bytes() == first
 
-        import finevla_pipeline.canonical.pipeline as pipeline
+        from finevla_pipeline.canonical import pipeline
 
         def boom(*a, **k):
             raise RuntimeError("killed mid-run")

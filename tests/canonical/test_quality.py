@@ -1,3 +1,4 @@
+# ruff: noqa: F811  -- pytest fixtures imported from ingest_helpers
 """Video gate (SPEC §2, video part) and mean_sq_jerk."""
 
 from __future__ import annotations

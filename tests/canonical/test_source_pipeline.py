@@ -1,3 +1,4 @@
+# ruff: noqa: F811  -- pytest fixtures imported from ingest_helpers
 """canonicalize_source: tables, every episode once, bad input rejected with a reason, recovery."""
 
 from __future__ import annotations
@@ -119,7 +120,7 @@ def test_zero_norm_quaternion_rejects(synthetic_ds: Path, tmp_path: Path) -> Non
         return a
 
     edit_vectors(ds, "observation.state", 0, zero_quat)
-    frames, episodes = run(ds)
+    _, episodes = run(ds)
     assert episodes["kept"].to_list() == [False, True, True, True]
     assert "observation.state[7:14]" in episodes["reason"][0]
     assert "norm" in episodes["reason"][0].lower()

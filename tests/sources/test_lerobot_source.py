@@ -1,3 +1,4 @@
+# ruff: noqa: F811  -- pytest fixtures imported from ingest_helpers
 """LeRobot sources: v2.1 conversion (real G1 data), v3.0 in place, index, vectors, bad input."""
 
 from __future__ import annotations
