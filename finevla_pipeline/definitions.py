@@ -15,6 +15,7 @@ from finevla_pipeline.assets.common import FineVLAResource
 ASSET_MODULES = [
     "finevla_pipeline.assets.ingest",
     "finevla_pipeline.assets.review",
+    "finevla_pipeline.assets.annotate",
 ]
 
 
