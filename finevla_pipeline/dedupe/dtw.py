@@ -1,0 +1,490 @@
+"""Numba DTW kernels (SPEC §3): frame costs, single pairs, N×N and cross distance matrices.
+
+Recursion ``D(i,j) = c(x_i, y_j) + min(D(i-1,j-1), D(i-1,j), D(i,j-1))`` with ``D(-1,-1) = 0``.
+Ties between predecessors go to the diagonal first, then to ``(i-1, j)``, then to ``(i, j-1)``;
+the warping-path length is carried along with the cumulative cost, so memory per pair is
+O(length), never O(T×U).
+
+Speed: pairs are independent while one pair's recursion is sequential, so the kernel runs
+``LANES`` pairs at once in the SIMD lanes of one loop. Sequences are gathered into
+structure-of-arrays blocks ``X[t, d, lane]``; for each row ``i`` the frame costs against every
+column are computed first (``C[j, lane]``, term by term, lane loop innermost), then the
+recursion runs over the row with a branch-free lane loop. No ``fastmath``: reassociation
+would put FMAs on the loop-carried min chain. The rotation term uses a polynomial arccos
+(Abramowitz & Stegun 4.4.46, |error| <= 2e-8 rad on [0, 1]) instead of libm, which does not
+vectorize; ``FrameCost(acos="libm")`` selects the exact libm arccos (scalar, slower).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import math
+import os
+import sys
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numba as nb
+import numpy as np
+from llvmlite import ir
+from numba.core import types
+from numba.extending import intrinsic
+
+LANES = 16  # pairs per SIMD block (8 float64 = one AVX-512 register, two AVX2 registers)
+
+# term kinds of the compiled frame cost
+T_L2 = 0  # weight * ||y - x||_2 over a span of dims
+T_QUAT = 1  # weight * 2 * arccos(min(|<q_x, q_y>|, 1)), polynomial arccos
+T_MEANABS = 2  # weight * mean |y - x| over a span of dims
+T_QUAT_LIBM = 3  # as T_QUAT with libm arccos
+
+# Abramowitz & Stegun 4.4.46: acos(a) = sqrt(1 - a) * P(a), 0 <= a <= 1, |err| <= 2e-8
+ACOS_COEFFS = (
+    1.5707963050, -0.2145988016, 0.0889789874, -0.0501743046,
+    0.0308918810, -0.0170881256, 0.0066700901, -0.0012624911,
+)
+_A0, _A1, _A2, _A3, _A4, _A5, _A6, _A7 = ACOS_COEFFS
+
+
+@dataclass(frozen=True)
+class CostSlice:
+    """One block of frame dims: ``joint`` (L2, w_pos), ``eef`` (pos 3 + quat_xyzw 4: L2 w_pos
+    + geodesic w_rot) or ``gripper`` (mean |Δ| over its dims, w_grip)."""
+
+    kind: Literal["joint", "eef", "gripper"]
+    start: int
+    width: int
+    arm: str = "main"
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        if self.kind == "eef" and self.width != 7:
+            raise ValueError(f"cost slice {self.name or self.start}: eef needs 7 dims "
+                             f"(x, y, z, qx, qy, qz, qw), got {self.width}")
+        if self.width < 1 or self.start < 0:
+            raise ValueError(f"cost slice {self.name or self.start}: start ({self.start}) "
+                             f"must be >= 0 and width ({self.width}) >= 1")
+
+
+@dataclass(frozen=True)
+class FrameCost:
+    """Per-frame cost of SPEC §3: per-slice layout of a frame vector plus the weights.
+
+    Joint frames: ``w_pos·‖j_x − j_y‖₂ + w_grip·|g_x − g_y|``; EEF frames add
+    ``w_rot·2·arccos(|q_x·q_y|)`` (dot clipped to [0, 1]); a multi-dim gripper costs the mean
+    |Δ| over its dims; several arms sum their terms. Joint values must already be min-max
+    normalised (``finevla_pipeline.dedupe.sequences`` does that per task group).
+    """
+
+    slices: tuple[CostSlice, ...]
+    w_pos: float = 1.0
+    w_rot: float = 1.0
+    w_grip: float = 100.0
+    acos: Literal["poly", "libm"] = "poly"
+    _terms: tuple[np.ndarray, ...] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if not self.slices:
+            raise ValueError("FrameCost needs at least one slice")
+        object.__setattr__(self, "slices", tuple(self.slices))
+        kinds, starts, widths, weights = [], [], [], []
+        quat = T_QUAT if self.acos == "poly" else T_QUAT_LIBM
+        for s in self.slices:
+            if s.kind == "joint":
+                parts = [(T_L2, s.start, s.width, self.w_pos)]
+            elif s.kind == "eef":
+                parts = [(T_L2, s.start, 3, self.w_pos), (quat, s.start + 3, 4, self.w_rot)]
+            else:
+                parts = [(T_MEANABS, s.start, s.width, self.w_grip)]
+            for k, st, w, wt in parts:
+                kinds.append(k), starts.append(st), widths.append(w), weights.append(wt)
+        object.__setattr__(self, "_terms", (
+            np.asarray(kinds, np.int64), np.asarray(starts, np.int64),
+            np.asarray(widths, np.int64), np.asarray(weights, np.float64)))
+
+    @property
+    def dim(self) -> int:
+        return max(s.start + s.width for s in self.slices)
+
+    @property
+    def terms(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(kind, start, width, weight) arrays of the compiled cost terms, in sum order."""
+        return self._terms  # type: ignore[return-value]
+
+    @classmethod
+    def euclidean(cls, dim: int, weight: float = 1.0) -> FrameCost:
+        """Plain ``weight·‖x − y‖₂`` over all dims (dtaidistance's ``inner_dist='euclidean'``)."""
+        return cls((CostSlice("joint", 0, dim),), w_pos=weight)
+
+    @classmethod
+    def eef(cls, n_arms: int = 1, w_pos: float = 1.0, w_rot: float = 1.0,
+            w_grip: float = 100.0, gripper_dims: int = 1, acos: str = "poly") -> FrameCost:
+        """Per arm: ``[x, y, z, qx, qy, qz, qw, g_1..g_k]``."""
+        slices, off = [], 0
+        for a in range(n_arms):
+            slices.append(CostSlice("eef", off, 7, arm=str(a)))
+            off += 7
+            if gripper_dims:
+                slices.append(CostSlice("gripper", off, gripper_dims, arm=str(a)))
+                off += gripper_dims
+        return cls(tuple(slices), w_pos=w_pos, w_rot=w_rot, w_grip=w_grip, acos=acos)  # type: ignore[arg-type]
+
+    def with_weights(self, w_pos: float, w_rot: float, w_grip: float) -> FrameCost:
+        return FrameCost(self.slices, w_pos=w_pos, w_rot=w_rot, w_grip=w_grip, acos=self.acos)
+
+
+# --------------------------------------------------------------------------- kernels
+
+
+@intrinsic
+def _sqrt(typingctx, x):
+    """IEEE sqrt as the ``llvm.sqrt.f64`` intrinsic: exact like libm's, but vectorizable
+    (numba's ``math.sqrt`` is a libm call the loop vectorizer refuses)."""
+    if not isinstance(x, types.Float):
+        return None
+
+    def codegen(context, builder, signature, args):
+        fn = builder.module.declare_intrinsic("llvm.sqrt", [ir.DoubleType()])
+        return builder.call(fn, [builder.fpext(args[0], ir.DoubleType())
+                                 if x.bitwidth < 64 else args[0]])
+
+    return types.float64(x), codegen
+
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def acos_poly(a: float) -> float:
+    """arccos(a) for 0 <= a <= 1, |error| <= 2e-8 rad (A&S 4.4.46)."""
+    p = _A7
+    p = p * a + _A6
+    p = p * a + _A5
+    p = p * a + _A4
+    p = p * a + _A3
+    p = p * a + _A2
+    p = p * a + _A1
+    p = p * a + _A0
+    return _sqrt(1.0 - a) * p
+
+
+# All hot-loop indices are uint64: numba wraps negative signed indices with a select, which
+# LLVM's loop vectorizer reports as an "unsafe indirect dependence" and refuses to vectorize.
+# Work buffers are flat: ``X[(t*D + d)*W + lane]`` and one record of ``_NF`` lane-vectors per
+# column ``j`` in ``B``: D/L of the even row, D/L of the odd row, the cost row.
+_U0 = np.uint64(0)
+_U1 = np.uint64(1)
+_UW = np.uint64(LANES)
+_NF = 5
+_UR = np.uint64(_NF * LANES)
+_FD0, _FL0, _FD1, _FL1, _FC = (np.uint64(k * LANES) for k in range(_NF))
+
+
+@nb.njit(cache=True, nogil=True)
+def _recurse_row(B, m, pd, pl, cd, cl):
+    """One DTW row for all lanes; record 0 of B is the boundary column (j = -1).
+
+    All loads first, then selects on values: a select between two loads would become a
+    branch around the loads, which LLVM does not vectorize."""
+    for ln in range(_UW):
+        B[cd + ln] = np.inf
+        B[cl + ln] = 0.0
+    for j in range(_U1, m + _U1):
+        a = (j - _U1) * _UR
+        b = j * _UR
+        for ln in range(_UW):
+            dg = B[a + pd + ln]
+            up = B[b + pd + ln]
+            lf = B[a + cd + ln]
+            ldg = B[a + pl + ln]
+            lup = B[b + pl + ln]
+            llf = B[a + cl + ln]
+            c = B[a + _FC + ln]  # the cost of column j-1 lives in record j-1
+            tdu = dg <= up
+            t = dg if tdu else up
+            lt = ldg if tdu else lup
+            ttl = t <= lf
+            B[b + cd + ln] = c + (t if ttl else lf)
+            B[b + cl + ln] = (lt if ttl else llf) + 1.0
+
+
+@nb.njit(cache=True, nogil=True)
+def _gather(F, offs, lens, idx, buf, dim):
+    """buf[(t*dim + d)*W + lane] = frame t of sequence idx[lane] (zero past its end)."""
+    buf[:] = 0.0
+    for ln in range(LANES):
+        s = idx[ln]
+        o = offs[s]
+        for t in range(lens[s]):
+            for d in range(dim):
+                buf[(t * dim + d) * LANES + ln] = F[o + t, d]
+
+
+# ------------------------------------------------------------- generated per-layout kernels
+#
+# The cost row is fused per frame layout: one lane loop evaluates every term of the frame
+# cost with its accumulators in registers and stores the cost once. The loop body depends on
+# the layout (which dims are L2, quaternion or mean-abs, with which weights), so its source
+# is generated from ``FrameCost.terms`` into a small module under the kernel cache dir
+# (``$FINEVLA_CACHE_DIR/dtw_kernels``, default ``~/.cache/finevla``) and imported, which keeps
+# numba's on-disk cache working. Sums run in dim order, starting from 0.0, exactly as the
+# float64 reference does.
+
+_KERNEL_TEMPLATE = """\
+# generated by finevla_pipeline.dedupe.dtw for terms {terms!r}; do not edit
+import numba as nb
+import numpy as np
+from finevla_pipeline.dedupe.dtw import (
+    LANES, _FC, _FD0, _FD1, _FL0, _FL1, _NF, _U0, _UR, _UW, _gather, _recurse_row, _sqrt,
+    acos_poly)
+import math
+
+
+@nb.njit(cache=True, nogil=True)
+def cost_row(X, Y, B, xi, m, dim):
+    w = _UW
+    for j in range(_U0, m):
+        r = j * _UR
+        yo = j * dim * _UW
+        for ln in range(_UW):
+{body}
+            B[r + _FC + ln] = c
+
+
+@nb.njit(cache=True, nogil=True)
+def run_blocks(F, offs, lens, pa, pb, b0, b1, outD, outL):
+    maxlen = 1
+    for s in range(lens.shape[0]):
+        maxlen = max(maxlen, lens[s])
+    dim = F.shape[1]
+    udim = np.uint64(dim)
+    X = np.zeros(maxlen * dim * LANES)
+    Y = np.zeros(maxlen * dim * LANES)
+    B = np.zeros((maxlen + 1) * _NF * LANES)
+    ia = np.empty(LANES, np.int64)
+    ib = np.empty(LANES, np.int64)
+    na = np.empty(LANES, np.int64)
+    nbv = np.empty(LANES, np.int64)
+    npairs = pa.shape[0]
+    for blk in range(b0, b1):
+        n = 0
+        m = 0
+        for ln in range(LANES):
+            p = min(blk * LANES + ln, npairs - 1)  # a short last block repeats its last pair
+            ia[ln] = pa[p]
+            ib[ln] = pb[p]
+            na[ln] = lens[pa[p]]
+            nbv[ln] = lens[pb[p]]
+            n = max(n, na[ln])
+            m = max(m, nbv[ln])
+        _gather(F, offs, lens, ia, X, dim)
+        _gather(F, offs, lens, ib, Y, dim)
+        for j in range(m + 1):  # row -1: D(-1,-1) = 0, D(-1, j) = inf
+            for ln in range(LANES):
+                B[j * _NF * LANES + ln] = np.inf
+                B[j * _NF * LANES + LANES + ln] = 0.0
+        for ln in range(LANES):
+            B[ln] = 0.0
+        um = np.uint64(m)
+        for i in range(n):
+            cost_row(X, Y, B, np.uint64(i) * udim * _UW, um, udim)
+            if i % 2 == 0:
+                _recurse_row(B, um, _FD0, _FL0, _FD1, _FL1)
+                fd, fl = _FD1, _FL1
+            else:
+                _recurse_row(B, um, _FD1, _FL1, _FD0, _FL0)
+                fd, fl = _FD0, _FL0
+            for ln in range(LANES):
+                if i == na[ln] - 1:
+                    p = blk * LANES + ln
+                    if p < npairs:
+                        r = np.uint64(nbv[ln]) * _UR
+                        outD[p] = B[r + fd + np.uint64(ln)]
+                        outL[p] = B[r + fl + np.uint64(ln)]
+"""
+
+
+def _cost_body(terms: list[tuple[int, int, int, float]]) -> str:
+    """Source of the fused lane-loop body: ``c`` = Σ_terms weight · term(x_i, y_j)."""
+    ind = " " * 12
+    lines = ["c = 0.0"]
+
+    def ref(arr: str, d: int) -> str:
+        base = "xi" if arr == "X" else "yo"
+        return f"{arr}[{base} + np.uint64({d}) * w + ln]"
+
+    for t, (kind, st, wd, wt) in enumerate(terms):
+        if kind in (T_L2, T_MEANABS):
+            lines.append(f"s{t} = 0.0")
+            for d in range(st, st + wd):
+                e = f"{ref('Y', d)} - {ref('X', d)}"
+                if kind == T_L2:
+                    lines.append(f"e = {e}")
+                    lines.append(f"s{t} = s{t} + e * e")
+                else:
+                    lines.append(f"s{t} = s{t} + abs({e})")
+            val = (f"_sqrt(s{t})" if kind == T_L2 else f"(s{t} / {float(wd)!r})")
+        else:
+            lines.append(f"q{t} = 0.0")
+            for d in range(st, st + 4):
+                lines.append(f"q{t} = q{t} + {ref('X', d)} * {ref('Y', d)}")
+            fn = "acos_poly" if kind == T_QUAT else "math.acos"
+            val = f"(2.0 * {fn}(min(abs(q{t}), 1.0)))"
+        lines.append(f"c = c + {float(wt)!r} * {val}")
+    return "\n".join(ind + ln for ln in lines)
+
+
+def _cache_dir() -> Path:
+    root = os.environ.get("FINEVLA_CACHE_DIR") or "~/.cache/finevla"
+    return Path(root).expanduser() / "dtw_kernels"
+
+
+_KERNELS: dict[tuple, object] = {}
+
+
+def _kernel(cost: FrameCost):
+    """The compiled ``run_blocks`` for this cost layout (generated and imported once)."""
+    kinds, starts, widths, weights = cost.terms
+    terms = [(int(k), int(s), int(w), float(wt))
+             for k, s, w, wt in zip(kinds, starts, widths, weights, strict=True)]
+    key = tuple(terms)
+    if key not in _KERNELS:
+        src = _KERNEL_TEMPLATE.format(terms=terms, body=_cost_body(terms))
+        digest = hashlib.sha256((src + str(LANES)).encode()).hexdigest()[:16]
+        path = _cache_dir() / f"k_{digest}.py"
+        if not path.is_file() or path.read_text() != src:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(f".{os.getpid()}.tmp")
+            tmp.write_text(src)
+            os.replace(tmp, path)
+        name = f"finevla_dtw_kernel_{digest}"
+        spec = importlib.util.spec_from_file_location(name, path)
+        if spec is None or spec.loader is None:
+            raise ImportError(f"cannot load the generated DTW kernel {path}")
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules[name] = mod
+        spec.loader.exec_module(mod)
+        _KERNELS[key] = mod.run_blocks
+    return _KERNELS[key]
+
+
+# --------------------------------------------------------------------------- driver
+
+
+def _pack(seqs: Sequence[np.ndarray], cost: FrameCost, what: str) -> tuple[np.ndarray, ...]:
+    arrs = []
+    for k, s in enumerate(seqs):
+        a = np.asarray(s, dtype=np.float64)
+        if a.ndim == 1:
+            a = a[:, None]
+        if a.ndim != 2 or a.shape[0] < 1:
+            raise ValueError(f"{what}[{k}]: expected a (T, D) array with T >= 1, got shape "
+                             f"{np.shape(s)}")
+        if a.shape[1] < cost.dim:
+            raise ValueError(f"{what}[{k}]: frames have {a.shape[1]} dims, the frame cost "
+                             f"needs {cost.dim}")
+        if not np.isfinite(a).all():
+            bad = np.argwhere(~np.isfinite(a))[0]
+            raise ValueError(f"{what}[{k}]: non-finite value at frame {bad[0]}, dim {bad[1]}")
+        arrs.append(a)
+    lens = np.asarray([a.shape[0] for a in arrs], np.int64)
+    offs = np.zeros(len(arrs), np.int64)
+    if len(arrs) > 1:
+        offs[1:] = np.cumsum(lens)[:-1]
+    dim = max(cost.dim, 1)
+    F = (np.ascontiguousarray(np.concatenate([a[:, :dim] for a in arrs]))
+         if arrs else np.zeros((0, dim)))
+    return F, offs, lens
+
+
+def _n_threads(threads: int | None) -> int:
+    if threads is None:
+        threads = int(os.environ.get("FINEVLA_DTW_THREADS") or 0) or (os.cpu_count() or 1)
+    return max(1, int(threads))
+
+
+def pair_distances(seqs: Sequence[np.ndarray], pa: np.ndarray, pb: np.ndarray,
+                   cost: FrameCost, *, threads: int | None = None,
+                   what: str = "seqs") -> tuple[np.ndarray, np.ndarray]:
+    """Raw DTW distance and path length of the pairs ``(seqs[pa[k]], seqs[pb[k]])``."""
+    F, offs, lens = _pack(seqs, cost, what)
+    pa = np.ascontiguousarray(pa, np.int64)
+    pb = np.ascontiguousarray(pb, np.int64)
+    npairs = pa.shape[0]
+    outD = np.zeros(npairs)
+    outL = np.zeros(npairs)
+    if npairs == 0:
+        return outD, outL.astype(np.int64)
+    # similar lengths share a block: sort pairs by (rows, cols) so padding stays small
+    order = np.lexsort((lens[pb], lens[pa]))
+    spa, spb = pa[order], pb[order]
+    nblocks = -(-npairs // LANES)
+    nt = min(_n_threads(threads), nblocks)
+    run_blocks = _kernel(cost)
+    sD = np.zeros(npairs)
+    sL = np.zeros(npairs)
+    chunks = np.linspace(0, nblocks, min(nblocks, nt * 8) + 1).astype(np.int64)
+
+    def work(c: int) -> None:
+        run_blocks(F, offs, lens, spa, spb, chunks[c], chunks[c + 1], sD, sL)
+
+    if nt == 1:
+        for c in range(len(chunks) - 1):
+            work(c)
+    else:
+        with ThreadPoolExecutor(nt) as ex:
+            list(ex.map(work, range(len(chunks) - 1)))
+    outD[order] = sD
+    outL[order] = sL
+    return outD, outL.astype(np.int64)
+
+
+def dtw(x: np.ndarray, y: np.ndarray, cost: FrameCost) -> tuple[float, int]:
+    """Raw cumulative DTW cost of ``x`` (T, D) vs ``y`` (U, D) and the optimal path length."""
+    d, L = pair_distances([x, y], np.array([0]), np.array([1]), cost, threads=1, what="(x, y)")
+    return float(d[0]), int(L[0])
+
+
+def distance_matrix(seqs: Sequence[np.ndarray], cost: FrameCost, *,
+                    threads: int | None = None) -> np.ndarray:
+    """N×N path-length-normalised DTW distances: symmetric, zero diagonal, float64.
+
+    Entry ``[a, b]`` (a < b) is ``dtw(seqs[a], seqs[b]) / path_length``.
+    """
+    n = len(seqs)
+    out = np.zeros((n, n))
+    if n < 2:
+        _pack(seqs, cost, "seqs")  # still validate
+        return out
+    pa, pb = np.triu_indices(n, k=1)
+    d, L = pair_distances(seqs, pa, pb, cost, threads=threads)
+    out[pa, pb] = d / L
+    out[pb, pa] = out[pa, pb]
+    return out
+
+
+def cross_distance(a_seqs: Sequence[np.ndarray], b_seqs: Sequence[np.ndarray],
+                   cost: FrameCost, *, threads: int | None = None) -> np.ndarray:
+    """len(a)×len(b) path-length-normalised distances, entry ``[k, l] = dtw(a[k], b[l]) / L``."""
+    na, nb_ = len(a_seqs), len(b_seqs)
+    if na == 0 or nb_ == 0:
+        return np.zeros((na, nb_))
+    pa, pb = np.meshgrid(np.arange(na), np.arange(nb_) + na, indexing="ij")
+    d, L = pair_distances(list(a_seqs) + list(b_seqs), pa.ravel(), pb.ravel(), cost,
+                          threads=threads, what="a_seqs+b_seqs")
+    return (d / L).reshape(na, nb_)
+
+
+def paired_distance(xs: Sequence[np.ndarray], ys: Sequence[np.ndarray], cost: FrameCost, *,
+                    threads: int | None = None) -> np.ndarray:
+    """Normalised ``dtw(xs[k], ys[k]) / L`` for each k (action-vs-state use)."""
+    if len(xs) != len(ys):
+        raise ValueError(f"paired_distance: {len(xs)} xs but {len(ys)} ys")
+    n = len(xs)
+    if n == 0:
+        return np.zeros(0)
+    d, L = pair_distances(list(xs) + list(ys), np.arange(n), np.arange(n) + n, cost,
+                          threads=threads, what="xs+ys")
+    return d / L
