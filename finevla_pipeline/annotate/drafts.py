@@ -91,7 +91,8 @@ def draft_episode(job: Job, ctx: DraftContext) -> dict[str, Any]:
                             seconds=round(time.perf_counter() - t0, 3))
             validate_draft(kin)
             return _row(job, annotator="kinematic", prompt_version=KINEMATIC_VERSION,
-                        status="ok", seconds=round(time.perf_counter() - t0, 3), **_draft_cells(kin))
+                        status="ok", seconds=round(time.perf_counter() - t0, 3),
+                        **_draft_cells(kin))
         return _vlm_row(job, ctx, kin, skeleton, t0)
     except (ValueError, KeyError, FileNotFoundError, OSError, SchemaError) as err:
         return _row(job, annotator=ctx.mode, status="failed",

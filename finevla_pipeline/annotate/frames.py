@@ -155,7 +155,8 @@ def resize_long_side(img: np.ndarray, max_side: int) -> np.ndarray:
     s = max_side / max(h, w)
     if s >= 1:
         return img
-    return cv2.resize(img, (max(1, round(w * s)), max(1, round(h * s))), interpolation=cv2.INTER_AREA)
+    size = (max(1, round(w * s)), max(1, round(h * s)))
+    return cv2.resize(img, size, interpolation=cv2.INTER_AREA)
 
 
 def load_frames(videos: EpisodeVideos, episode_id: str, episode_index: int, n_frames: int,

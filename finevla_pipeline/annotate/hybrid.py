@@ -113,7 +113,8 @@ def draft_with_vlm(client: ChatClient, request: ChatRequest, expected: int | Non
         try:
             out.texts = _parse(text, expected)
         except (JSONExtractError, SchemaError) as err:
-            out.reason = f"{'invalid reply after one repair' if stage == 'repair' else 'invalid reply'}: {err}"
+            what = "invalid reply after one repair" if stage == "repair" else "invalid reply"
+            out.reason = f"{what}: {err}"
             continue
         out.status, out.repaired = "ok", stage == "repair"
         out.reason = "repaired after one re-prompt" if out.repaired else None

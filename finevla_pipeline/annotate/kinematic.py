@@ -63,6 +63,7 @@ class ArmSignals:
     joints: np.ndarray | None = None
     gripper: np.ndarray | None = None
     gripper_cmd: np.ndarray | None = None
+    effector: str = "gripper"  # "hand" when the gripper slice is a multi-finger hand
 
 
 @dataclass(frozen=True)
@@ -97,6 +98,8 @@ class KStep:
     base: str | None = None
     coordination: str | None = None
     target: str | None = None
+    effector: str = "gripper"
+    empty: bool = False  # a release that opens a gripper which was not closed on anything
 
 
 # --------------------------------------------------------------------------- signals
@@ -106,7 +109,7 @@ def signals_from_frames(frames: pl.DataFrame, field_map: FieldMap, objects: dict
                         ) -> EpisodeSignals:
     """Build :class:`EpisodeSignals` from one episode's rows of ``canonical/<s>/frames.parquet``."""
     if frames.height == 0:
-        raise ValueError("signals_from_frames: no frames")
+        raise ValueError("no canonical frames for this episode")
     eid = str(frames["episode_id"][0])
     parts: dict[str, dict[str, Any]] = {}
     base = None
@@ -128,6 +131,8 @@ def signals_from_frames(frames: pl.DataFrame, field_map: FieldMap, objects: dict
         else:
             d["gripper"] = None if state is None else state.mean(axis=1)
             d["gripper_cmd"] = None if action is None else action.mean(axis=1)
+            width = (sl.state or sl.action).width
+            d["effector"] = "hand" if "hand" in sl.name or width > 2 else "gripper"
     arms = {a: ArmSignals(arm=a, **d) for a, d in sorted(parts.items())}
     ts = frames["timestamp"].to_numpy().astype(np.float64)
     return EpisodeSignals(eid, ts, arms, base, dict(objects or {}))
@@ -389,7 +394,9 @@ def label_pieces(sig: EpisodeSignals, pieces: list[_Piece], speeds: dict[str, np
                     end_s=float(ts[q.stop - 1]), actors=(q.arm,), target=target)
         if q.kind in ("close", "open"):
             prim, g = ("grasp", "closing") if q.kind == "close" else ("release", "opening")
-            steps.append(KStep(primitive=prim, gripper_state=g, **base))
+            empty = q.kind == "open" and not _holding(events, q.arm, q.start - 1)
+            steps.append(KStep(primitive=prim, gripper_state=g, effector=arm_sig.effector,
+                               empty=empty, **base))
             continue
         # facts over the piece extended into the still frames around it (slow tails count)
         a = pieces[k - 1].stop if k > 0 else 0
@@ -448,11 +455,16 @@ def _primitive(holding: bool, nxt: _Piece | None, prv: _Piece | None, facts: dic
 
 
 def _merge_same(steps: list[KStep], sig: EpisodeSignals, p: KinParams) -> list[KStep]:
-    """Merge consecutive approach (or retreat) pieces into one step."""
+    """Merge consecutive approach (or retreat) pieces into one step, except the final
+    approach piece before a grasp (the descent or insertion onto the object)."""
     out: list[KStep] = []
-    for s in steps:
+    for i, s in enumerate(steps):
+        final = (s.primitive == "approach" and i + 1 < len(steps)
+                 and steps[i + 1].primitive == "grasp")
         if out and s.primitive == out[-1].primitive and s.primitive in ("approach", "retreat") \
-                and s.actors == out[-1].actors:
+                and s.actors == out[-1].actors and not (final and out[-1].translation
+                                                        and s.translation[:1]
+                                                        != out[-1].translation[:1]):
             prev = out[-1]
             arm = sig.arms[s.actors[0]] if len(s.actors) == 1 else None
             tr, ext = prev.translation, prev.extent_m
@@ -470,7 +482,8 @@ def _merge_simultaneous(steps: list[KStep]) -> list[KStep]:
     out: list[KStep] = []
     for s in steps:
         prev = out[-1] if out else None
-        if prev is not None and s.primitive == prev.primitive and s.primitive in ("grasp", "release") \
+        gripping = s.primitive in ("grasp", "release")
+        if prev is not None and gripping and s.primitive == prev.primitive \
                 and not set(s.actors) & set(prev.actors) and s.start < prev.stop:
             out[-1] = replace(prev, stop=max(prev.stop, s.stop), end_s=max(prev.end_s, s.end_s),
                               actors=tuple(sorted(set(prev.actors) | set(s.actors))))

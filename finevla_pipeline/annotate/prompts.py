@@ -4,8 +4,8 @@ A prompt file starts with a front matter (``name``, ``version``) and has ``[syst
 ``[user]`` sections. Placeholders are ``$name`` (``string.Template``), so JSON braces need no
 escaping; a missing placeholder is an error naming the file and the key. ``$rules`` expands
 to ``fg_rules.md`` (the SPEC §6 rules shared by both views). The prompt version recorded in
-the drafts table is ``<name>@v<version>+<sha8 of the file text and the rules it uses>``, so an edit is visible even
-if someone forgets to bump the version.
+the drafts table is ``<name>@v<version>+<sha8>`` (sha of the file text and the rules it
+uses), so an edit is visible even if someone forgets to bump the version.
 """
 
 from __future__ import annotations
@@ -82,7 +82,8 @@ def load_prompt(name: str, directory: str | None = None) -> PromptTemplate:
     try:
         version = int(meta.get("version", ""))
     except ValueError:
-        raise PromptError(f"{path}: version must be an integer, got {meta.get('version')!r}") from None
+        raise PromptError(f"{path}: version must be an integer, "
+                          f"got {meta.get('version')!r}") from None
     parts = _SECTION.split(body)
     sections = {parts[i]: parts[i + 1].strip() for i in range(1, len(parts) - 1, 2)}
     if not sections.get("user"):

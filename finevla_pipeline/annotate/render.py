@@ -36,7 +36,8 @@ def _dirs(words: tuple[str, ...]) -> str:
 
 def step_text(s: KStep) -> str:
     """One literal sentence; only facts present on ``s`` appear."""
-    who, obj = actor_text(s.actors), s.target or "the object"
+    who = actor_text(s.actors)
+    obj = f"the {s.target}" if s.target else "the object"
     ext = f" about {round(s.extent_m * 100)} cm" if s.extent_m and s.translation else ""
     way = f" {_dirs(s.translation)}{ext}" if s.translation else ""
     p = s.primitive
@@ -45,13 +46,15 @@ def step_text(s: KStep) -> str:
         if s.approach:
             txt += f", coming in moving {s.approach} for the final approach"
     elif p == "grasp":
-        txt = f"{who} closes its gripper on {obj}"
+        txt = f"{who} closes its {s.effector} on {obj}"
         if s.retry:
             txt += f" again (attempt {s.attempt})"
     elif p == "release":
-        txt = f"{who} opens its gripper and lets go of {obj}"
-        if s.failure == "missed_grasp":
-            txt = f"{who} opens its gripper again; the grasp of {obj} did not hold"
+        txt = f"{who} opens its {s.effector} and lets go of {obj}"
+        if s.empty:
+            txt = f"{who} opens its {s.effector}"
+        elif s.failure == "missed_grasp":
+            txt = f"{who} opens its {s.effector} again; the grasp of {obj} did not hold"
     elif p in ("lift", "place", "move"):
         verb = {"lift": "lifts", "place": "lowers and places", "move": "moves"}[p]
         txt = f"{who} {verb} {obj}{way}" if s.gripper_state == "closed" else f"{who} {verb}{way}"
@@ -62,7 +65,8 @@ def step_text(s: KStep) -> str:
     else:
         txt = f"{who} {p}s{way}"
     if s.rotation_direction:
-        txt += (f", rotating {s.rotation_direction} about {_AXIS_TEXT[s.rotation_axis or 'vertical']}"
+        axis = _AXIS_TEXT[s.rotation_axis or "vertical"]
+        txt += (f", rotating {s.rotation_direction} about {axis}"
                 f" by about {round(s.rotation_deg or 0)} degrees")
     if s.coordination:
         txt += f" ({s.coordination.replace('_', '-')} coordination)"

@@ -62,7 +62,8 @@ class SlotSpec:
         else:  # number / int
             ok = isinstance(value, int) if self.kind == "int" else isinstance(value, (int, float))
             if isinstance(value, bool) or not ok:
-                return f"{where}: expected a{'n integer' if self.kind == 'int' else ' number'}, got {value!r}"
+                what = "an integer" if self.kind == "int" else "a number"
+                return f"{where}: expected {what}, got {value!r}"
             if self.min is not None and value < self.min:
                 return f"{where}: {value} < minimum {self.min}"
             if self.max is not None and value > self.max:

@@ -212,7 +212,8 @@ class OpenAIChatClient:
                 last = r.reason
                 if attempt == self.spec.max_retries:
                     break
-                wait = min(MAX_BACKOFF_S, float(self.backoff_s or 0) * 2**attempt) * (0.75 + 0.5 * random.random())
+                jitter = 0.75 + 0.5 * random.random()
+                wait = min(MAX_BACKOFF_S, float(self.backoff_s or 0) * 2**attempt) * jitter
                 if r.retry_after is not None:
                     wait = min(MAX_BACKOFF_S, max(wait, r.retry_after))
                 log.info("vlm %s: attempt %d failed (%s); retrying in %.2fs", self.model,

@@ -98,7 +98,7 @@ PICK_PLACE = [
     Seg("open"),
     Seg("move", (0.0, 0.0, 0.10)),  # retreat up
 ]
-PICK_PLACE_PRIMS = ["approach", "grasp", "lift", "move", "place", "release", "retreat"]
+PICK_PLACE_PRIMS = ["approach", "approach", "grasp", "lift", "move", "place", "release", "retreat"]
 
 
 def to_frames(sig: EpisodeSignals, episode_index: int, source="synth",

@@ -38,7 +38,8 @@ def test_pick_place_facts(noise):
     assert all(s.rotation_direction is None for s in steps)
     # spans are ordered, inside the episode, and do not overlap
     ends = [(s.start, s.stop) for s in steps]
-    assert all(a < b for a, b in ends) and all(b1 <= a2 for (_, b1), (a2, _) in zip(ends, ends[1:]))
+    assert all(a < b for a, b in ends)
+    assert all(b1 <= a2 for (_, b1), (a2, _) in zip(ends, ends[1:], strict=False))
     d = skeleton_draft(sig.episode_id, steps)
     validate_draft(d)
     assert "red cube" in d.steps_json()["Step2"]
@@ -62,20 +63,22 @@ def test_approach_direction_is_the_last_travel_before_contact(final, expected):
     segs = [Seg("move", (0.05, 0.05, 0.05)), Seg("move", final), Seg("close"),
             Seg("move", (0, 0, 0.1))]
     steps = annotate_signals(episode({"main": segs}))
-    assert steps[0].primitive == "approach" and steps[0].approach == expected
-    assert steps[1].primitive == "grasp"
+    g = prims(steps).index("grasp")
+    assert steps[g - 1].primitive == "approach" and steps[g - 1].approach == expected
+    assert all(s.approach is None for s in steps[:g - 1])
 
 
 def test_retry_grasp_release_grasp():
     segs = [Seg("move", (0, 0, -0.1)), Seg("close"), Seg("open"), Seg("move", (0.02, 0, 0.03)),
             Seg("move", (0, 0, -0.03)), Seg("close"), Seg("move", (0, 0, 0.1))]
     steps = annotate_signals(episode({"main": segs}))
-    assert prims(steps) == ["approach", "grasp", "release", "approach", "grasp", "lift"]
+    assert prims(steps) == ["approach", "grasp", "release", "approach", "approach", "grasp",
+                            "lift"]
     assert steps[2].failure == "missed_grasp" and not steps[1].retry
-    assert steps[4].retry and steps[4].attempt == 2
+    assert steps[5].retry and steps[5].attempt == 2
     d = skeleton_draft("x/0", steps)
     validate_draft(d)
-    assert "attempt 2" in d.steps_json()["Step5"]
+    assert "attempt 2" in d.steps_json()["Step6"]
 
 
 def test_two_grasps_with_transport_are_not_retries():

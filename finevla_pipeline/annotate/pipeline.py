@@ -1,0 +1,90 @@
+"""Drafts for one source, from the data root: what the asset and the CLI both call.
+
+Inputs: ``reps/<source>.parquet`` (representatives), ``canonical/<source>/frames.parquet``,
+the raw LeRobot dataset (videos, only in a VLM mode) and, where the source is the sim
+suite, ``ground_truth.parquet`` beside the dataset for privileged object names.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import polars as pl
+
+from finevla_pipeline.annotate.drafts import DraftContext, draft_all, jobs_from_tables, summarize
+from finevla_pipeline.annotate.frames import EpisodeVideos, load_frames
+from finevla_pipeline.annotate.vlm import OpenAIChatClient, ResponseCache
+from finevla_pipeline.config import Config, SourceConfig
+from finevla_pipeline.storage import DataRoot, episode_id
+
+GROUND_TRUTH = "ground_truth.parquet"
+_TARGET_COLS = ("target_name", "target_object", "target")
+
+
+def privileged_objects(dataset_dir: Path, source: str) -> dict[str, dict[str, str]]:
+    """episode_id -> {"target": name} from the sim side table, where it names targets."""
+    path = dataset_dir / GROUND_TRUTH
+    if not path.is_file():
+        return {}
+    df = pl.read_parquet(path)
+    col = next((c for c in _TARGET_COLS if c in df.columns), None)
+    if col is None or "episode_index" not in df.columns:
+        return {}
+    out: dict[str, dict[str, str]] = {}
+    for idx, name in df.select("episode_index", col).unique("episode_index").iter_rows():
+        if isinstance(name, str) and name:
+            out[episode_id(source, idx)] = {"target": name.replace("_", " ")}
+    return out
+
+
+def load_inputs(root: DataRoot, source: str) -> tuple[pl.DataFrame, pl.DataFrame]:
+    reps_path, frames_path = root.reps(source), root.canonical_frames(source)
+    for p, asset in ((reps_path, "representatives"), (frames_path, "canonical_episodes")):
+        if not p.is_file():
+            raise FileNotFoundError(f"{p}: not found; materialize {asset} for partition "
+                                    f"{source!r} first")
+    reps = pl.read_parquet(reps_path)
+    missing = {"episode_id", "task"} - set(reps.columns)
+    if missing:
+        raise ValueError(f"{reps_path}: missing columns {sorted(missing)}")
+    if "is_representative" in reps.columns:
+        reps = reps.filter(pl.col("is_representative"))
+    ids = reps["episode_id"].to_list()
+    frames = pl.scan_parquet(frames_path).filter(pl.col("episode_id").is_in(ids)).collect()
+    return reps, frames
+
+
+def make_context(cfg: Config, src: SourceConfig, root: DataRoot, mode: str | None = None
+                 ) -> tuple[DraftContext, int]:
+    """The drafting context and its episode concurrency; ``mode`` overrides the config."""
+    fm = cfg.field_map(src)
+    spec = cfg.vlm_for(src)
+    mode = mode or (spec.mode if spec else "kinematic")
+    if mode == "kinematic":
+        return DraftContext(fm), 1
+    if spec is None:
+        raise ValueError(f"source {src.name!r}: mode {mode!r} needs a vlm endpoint in the config")
+    client = OpenAIChatClient(spec, ResponseCache(root.cache_dir("vlm")))
+    videos = EpisodeVideos(root.raw_dataset_dir(src.name))
+
+    def loader(eid: str, idx: int, n: int):
+        return load_frames(videos, eid, idx, n, main_camera=src.main_camera)
+
+    return (DraftContext(fm, client, mode, loader, spec.contact_sheets),
+            max(1, spec.max_concurrency))
+
+
+def build_drafts(cfg: Config, src: SourceConfig, mode: str | None = None
+                 ) -> tuple[pl.DataFrame, dict[str, Any]]:
+    root = DataRoot(cfg.root)
+    reps, frames = load_inputs(root, src.name)
+    objects = privileged_objects(root.raw_dataset_dir(src.name), src.name)
+    jobs = jobs_from_tables(reps, frames, objects)
+    ctx, workers = make_context(cfg, src, root, mode)
+    try:
+        df = draft_all(jobs, ctx, workers)
+    finally:
+        if ctx.client is not None and hasattr(ctx.client, "close"):
+            ctx.client.close()
+    return df, summarize(df)
