@@ -354,10 +354,12 @@ def _rotation(eef: np.ndarray, a: int, b: int, p: KinParams) -> tuple[str, str, 
 
 
 def _actors(sig: EpisodeSignals, speeds: dict[str, np.ndarray], a: int, b: int,
-            main: str) -> tuple[str, ...]:
+            main: str, p: KinParams) -> tuple[str, ...]:
+    """The main arm plus every other arm that moves comparably and really goes somewhere."""
     energy = {k: float(v[a:b].mean()) if b > a else 0.0 for k, v in speeds.items()}
     top = max(energy.values()) if energy else 0.0
-    act = [k for k, e in energy.items() if top > 0 and e >= 0.35 * top]
+    act = [k for k, e in energy.items() if k != main and top > 0 and e >= 0.35 * top
+           and _significant(sig.arms[k], a, b, p)]
     return tuple(sorted(set(act) | {main}))
 
 
@@ -404,7 +406,7 @@ def label_pieces(sig: EpisodeSignals, pieces: list[_Piece], speeds: dict[str, np
         a, b = min(a, q.start), max(b, q.stop)
         if not _significant(arm_sig, a, b, p):
             continue
-        base["actors"] = _actors(sig, speeds, q.start, q.stop, q.arm)
+        base["actors"] = _actors(sig, speeds, q.start, q.stop, q.arm, p)
         holding = _holding(events, q.arm, q.start)
         nxt = next((e for e in events if e.arm == q.arm and e.start >= q.stop), None)
         prv = next((e for e in reversed(events) if e.arm == q.arm and e.stop <= q.start), None)
