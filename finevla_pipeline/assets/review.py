@@ -17,7 +17,7 @@ from finevla_pipeline.review import service
 from finevla_pipeline.storage import atomic_dir, write_parquet
 
 # upstream assets of the annotation and dedupe stages (drafts/<s>.parquet, clusters/<s>.parquet)
-UPSTREAM = [dg.AssetKey("drafts"), dg.AssetKey("clusters")]
+UPSTREAM = [dg.AssetKey("annotation_drafts"), dg.AssetKey("trajectory_clusters")]
 
 
 @dg.asset(partitions_def=source_partitions, group_name="review", deps=UPSTREAM,
