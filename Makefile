@@ -17,11 +17,8 @@ export UV_COMPILE_BYTECODE := 1
 export OMP_NUM_THREADS ?= 1
 export HF_HUB_OFFLINE := 1
 export TOKENIZERS_PARALLELISM := false
-# Vulkan ICD written by scripts/setup_vulkan.sh (project-local Mesa lavapipe) if present.
-VK_ICD := $(wildcard $(CURDIR)/third_party/mesa/icd.json)
-ifneq ($(VK_ICD),)
-export VK_ICD_FILENAMES := $(VK_ICD)
-endif
+# The Vulkan driver (project-local Mesa lavapipe from scripts/setup_vulkan.sh) is found by
+# finevla_policy/sim/vulkan.py itself, before SAPIEN is imported.
 
 APT_PACKAGES := ffmpeg chromium chromium-driver postgresql
 
