@@ -14,6 +14,7 @@ from finevla_pipeline.assets.common import FineVLAResource
 
 ASSET_MODULES = [
     "finevla_pipeline.assets.ingest",
+    "finevla_pipeline.assets.dedupe",
     "finevla_pipeline.assets.review",
     "finevla_pipeline.assets.annotate",
 ]

@@ -1,0 +1,135 @@
+"""Clustering, k selection edge cases, representatives, planted strategies (ARI)."""
+
+from __future__ import annotations
+
+import numpy as np
+import polars as pl
+import pytest
+from dedupe_synth import EEF_FIELD_MAP, planted
+from sklearn.metrics import adjusted_rand_score
+
+from finevla_pipeline.config import DTWSpec
+from finevla_pipeline.dedupe.cluster import choose_cut, cluster_matrix
+from finevla_pipeline.dedupe.matrices import cluster_tasks, compute_task_matrices
+from finevla_pipeline.dedupe.representatives import member_table, n_representatives, quality_scores
+from finevla_pipeline.dedupe.sequences import task_id, task_sequences
+
+
+def test_choose_cut_rules() -> None:
+    assert choose_cut(np.array([]))[0] is None
+    assert choose_cut(np.array([3.0]))[0] is None  # 2 trajectories
+    assert choose_cut(np.array([0.0, 0.0, 0.0]))[0] is None  # identical
+    assert choose_cut(np.array([0.0, 0.0, 5.0]))[0] is None  # one positive height
+    assert choose_cut(np.array([2.0, 2.0, 2.0]))[0] is None  # no positive gap
+    assert choose_cut(np.array([1.0, 1.1, 10.0, 11.0]))[0] == 1  # gap 1.1 -> 10
+    assert choose_cut(np.array([0.0, 1.0, 1.2, 9.0]))[0] == 2  # zero lower height ignored
+
+
+def test_cluster_edge_cases() -> None:
+    one = cluster_matrix(np.zeros((1, 1)))
+    assert one.k == 1 and one.labels.tolist() == [0]
+    two = cluster_matrix(np.array([[0.0, 4.0], [4.0, 0.0]]))
+    assert two.k == 1 and two.labels.tolist() == [0, 0]
+    same = cluster_matrix(np.zeros((5, 5)))
+    assert same.k == 1 and "positive" in same.rule
+    with pytest.raises(ValueError, match="no trajectories"):
+        cluster_matrix(np.zeros((0, 0)))
+    bad = np.zeros((3, 3))
+    bad[0, 1] = np.nan
+    with pytest.raises(ValueError, match=r"non-finite entry at \[0, 1\]"):
+        cluster_matrix(bad)
+    with pytest.raises(ValueError, match="symmetric"):
+        cluster_matrix(np.array([[0.0, 1.0], [2.0, 0.0]]))
+
+
+def test_ties_are_deterministic() -> None:
+    # two groups of 3 with all-equal intra and inter distances: many tied merges
+    M = np.full((6, 6), 5.0)
+    for g in (range(3), range(3, 6)):
+        for i in g:
+            for j in g:
+                M[i, j] = 1.0
+    np.fill_diagonal(M, 0.0)
+    a, b = cluster_matrix(M), cluster_matrix(M.copy())
+    assert a.k == 2 and np.array_equal(a.labels, b.labels)
+    assert a.labels.tolist() == [0, 0, 0, 1, 1, 1]
+
+
+def test_blocks_recovered() -> None:
+    rng = np.random.default_rng(0)
+    truth = np.repeat([0, 1, 2], [5, 4, 3])
+    M = np.where(truth[:, None] == truth[None, :], 1.0, 8.0) + rng.uniform(0, 0.3, (12, 12))
+    M = (M + M.T) / 2
+    np.fill_diagonal(M, 0.0)
+    cl = cluster_matrix(M)
+    assert cl.k == 3 and adjusted_rand_score(truth, cl.labels) == 1.0
+    assert np.bincount(cl.labels).tolist() == [5, 4, 3]  # largest cluster first
+
+
+def test_representatives_counts_and_distances() -> None:
+    assert [n_representatives(s) for s in (1, 2, 9, 10, 50)] == [1, 2, 2, 3, 3]
+    truth = np.repeat([0, 1, 2], [12, 3, 1])
+    M = np.where(truth[:, None] == truth[None, :], 1.0, 9.0)
+    M += np.random.default_rng(1).uniform(0, 0.5, M.shape)
+    M = (M + M.T) / 2
+    np.fill_diagonal(M, 0.0)
+    ids = [f"s/{i}" for i in range(len(truth))]
+    cl = cluster_matrix(M)
+    df = member_table("t", "t-0", ids, M, cl, np.ones(len(ids)))
+    assert df.height == len(ids)
+    reps = df.filter(pl.col("is_representative")).group_by("cluster_size").len()
+    assert dict(reps.iter_rows()) == {12: 3, 3: 2, 1: 1}
+    for r in df.iter_rows(named=True):
+        i = ids.index(r["episode_id"])
+        assert r["rep_distances"] == [M[i, ids.index(e)] for e in r["rep_episode_ids"]]
+        assert r["dist_to_rep"] == min(r["rep_distances"]) and r["dist_to_rep"] <= r["radius"]
+        if r["is_representative"]:
+            assert r["dist_to_rep"] == 0.0
+    # the medoid wins rank 0 at equal quality
+    top = df.filter(pl.col("rank") == 0)
+    assert (top["episode_id"] == top["medoid_episode_id"]).all()
+
+
+def test_quality_prefers_smooth_intact() -> None:
+    q = quality_scores([
+        {"video_status": "ok", "black_fraction": 0.0, "mean_sq_jerk": 1.0},
+        {"video_status": "ok", "black_fraction": 0.0, "mean_sq_jerk": 10.0},
+        {"video_status": "video_unreadable", "black_fraction": None, "mean_sq_jerk": 1.0},
+        {"video_status": "ok", "black_fraction": 0.1, "mean_sq_jerk": None},
+    ])
+    assert q[0] > q[1] > q[2] and 0 <= q.min() and q.max() <= 1 and np.isfinite(q[3])
+
+
+def test_task_id_is_safe_and_stable() -> None:
+    a = task_id("Pick up the yellow bottle on the table.")
+    assert a == task_id("Pick up the yellow bottle on the table.")
+    assert a.startswith("pick_up_the_yellow_bottle") and "/" not in a and " " not in a
+    assert task_id("Pick up the yellow bottle on the table!") != a
+    assert task_id("???").startswith("task-")
+
+
+@pytest.mark.parametrize("strategies,seed", [((0, 1, 2), 0), ((0, 1, 2, 3), 1),
+                                             ((0, 1, 2, 3, 4), 2)])
+def test_planted_strategies_recovered(strategies: tuple[int, ...], seed: int) -> None:
+    frames, episodes, truth = planted(per=8, strategies=strategies, seed=seed)
+    mats = compute_task_matrices(frames, episodes, EEF_FIELD_MAP, DTWSpec())
+    assert len(mats) == 1
+    members, summary = cluster_tasks(mats, episodes)
+    pos = {e: i for i, e in enumerate(episodes["episode_id"].to_list())}
+    pred = np.zeros(len(pos), np.int64)
+    for r in members.iter_rows(named=True):
+        pred[pos[r["episode_id"]]] = r["cluster_index"]
+    ari = adjusted_rand_score(truth, pred)
+    assert ari >= 0.95, (ari, summary)
+
+
+def test_sequences_joint_normalisation_and_tasks() -> None:
+    frames, episodes, _ = planted(per=3, strategies=(0, 1))
+    episodes = episodes.with_columns(
+        pl.when(pl.col("episode_index") % 2 == 0).then(pl.lit("task a"))
+        .otherwise(pl.lit("task b")).alias("task"),
+        (pl.col("episode_index") != 1).alias("kept"))
+    ts = task_sequences(frames, episodes, EEF_FIELD_MAP, DTWSpec(w_grip=7.0))
+    assert [t.task for t in ts] == ["task a", "task b"]
+    assert "syn/1" not in ts[1].episode_ids  # rejected episodes are left out
+    assert ts[0].cost.w_grip == 7.0 and ts[0].cost.dim == 8 and ts[0].role == "action"
