@@ -9,11 +9,11 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from sklearn.manifold import MDS  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from sklearn.manifold import MDS
 
-from finevla_pipeline.storage import write_bytes  # noqa: E402
+from finevla_pipeline.storage import write_bytes
 
 
 def mds_embedding(M: np.ndarray, seed: int = 0) -> np.ndarray:

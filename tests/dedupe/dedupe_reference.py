@@ -3,7 +3,8 @@
 Full (T+1)×(U+1) cumulative matrix, then a backtrack from the last cell choosing the
 predecessor with the smallest cumulative cost (ties: diagonal, then (i-1, j), then (i, j-1)).
 The frame cost is evaluated with the same float64 operations in the same order as the kernel
-(sums in dim order from 0.0; polynomial arccos with the same coefficients), so results are
+(sums in dim order from 0.0; mean as sum times 1/width; polynomial arccos with the same
+coefficients), so results are
 bit-identical.
 """
 
@@ -37,7 +38,7 @@ def frame_cost_ref(x: np.ndarray, y: np.ndarray, cost: FrameCost) -> float:
             s = 0.0
             for d in range(st, st + wd):
                 s = s + abs(float(y[d]) - float(x[d]))
-            c = c + wt * (s / float(wd))
+            c = c + wt * (s * (1.0 / float(wd)))
         else:
             q = 0.0
             for d in range(st, st + 4):

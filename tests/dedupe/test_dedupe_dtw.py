@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from dedupe_reference import all_paths_min, dtw_ref
 
 from finevla_pipeline.dedupe.dtw import (
     CostSlice,
@@ -16,7 +17,6 @@ from finevla_pipeline.dedupe.dtw import (
     dtw,
     paired_distance,
 )
-from dedupe_reference import all_paths_min, dtw_ref
 
 COSTS = {
     "eef": FrameCost.eef(),

@@ -107,7 +107,7 @@ def test_materialize_in_process(tmp_path: Path, dagster_home: Path, g1_v21: Path
 def test_materialize_two_tasks_planted(tmp_path: Path, dagster_home: Path) -> None:
     cfg = _config(tmp_path)
     root = DataRoot(tmp_path / "data")
-    frames, episodes, truth = planted(source="sim", per=6, strategies=(0, 1, 2))
+    frames, episodes, _ = planted(source="sim", per=6, strategies=(0, 1, 2))
     episodes = episodes.with_columns(
         pl.when(pl.col("episode_index") < 9).then(pl.lit("task a")).otherwise(pl.lit("task b"))
         .alias("task"))
@@ -139,6 +139,7 @@ def test_materialize_from_the_shell(tmp_path: Path, dagster_home: Path, g1_v21: 
     cmd = [str(Path(sys.executable).parent / "dagster"), "asset", "materialize", "-m",
            "finevla_pipeline.definitions", "--select",
            "dtw_distances,trajectory_clusters,representatives", "--partition", "g1"]
-    p = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=400)
+    p = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=400,
+                       check=False)
     assert p.returncode == 0, p.stderr[-3000:]
     assert root.reps("g1").is_file() and pl.read_parquet(root.reps("g1")).height == 12

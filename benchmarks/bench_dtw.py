@@ -1,0 +1,114 @@
+"""DTW distance-matrix throughput: ours vs dtaidistance and tslearn, same run, same cores.
+
+Standard workload (issue 3): N=150 sequences, lengths 150-250, 8-dim EEF frames (position
+3 + unit quaternion xyzw 4 + gripper 1, smooth random walks). Cells = Σ over pairs T_i·T_j.
+
+    .venv/bin/python benchmarks/bench_dtw.py [--threads 2] [--repeat 3] [--n 150] [--json out]
+
+Prints Mcell/s per implementation and the ratios against dtaidistance-Euclidean, checks
+that our Euclidean variant equals dtaidistance's distances to 1e-9 relative, and reports the
+polynomial-arccos accuracy against libm arccos on the same workload. This is a benchmark,
+not a timed test: on a shared machine compare the ratios of one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+
+def workload(n: int, seed: int = 0, lo: int = 150, hi: int = 250) -> list[np.ndarray]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        T = int(rng.integers(lo, hi + 1))
+        p = np.cumsum(rng.normal(0, 0.01, (T, 3)), axis=0)
+        q = np.cumsum(rng.normal(0, 0.02, (T, 4)), axis=0) + np.array([0, 0, 0, 1.0])
+        q /= np.linalg.norm(q, axis=1, keepdims=True)
+        q *= np.where(q[:, 3:4] < 0, -1.0, 1.0)
+        g = (np.arange(T) > rng.integers(T // 4, 3 * T // 4)).astype(float)[:, None]
+        out.append(np.ascontiguousarray(np.hstack([p, q, g])))
+    return out
+
+
+def best_of(fn, repeat: int) -> tuple[float, object]:
+    best, res = float("inf"), None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        res = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, res
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=150)
+    ap.add_argument("--threads", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--no-tslearn", action="store_true")
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args(argv)
+    os.environ["OMP_NUM_THREADS"] = str(a.threads)  # dtaidistance's OpenMP (read at first use)
+
+    from dtaidistance import dtw_ndim
+
+    from finevla_pipeline.dedupe.dtw import LANES, FrameCost, distance_matrix, pair_distances
+
+    seqs = workload(a.n)
+    lens = np.asarray([len(s) for s in seqs], np.int64)
+    pa, pb = np.triu_indices(a.n, 1)
+    cells = int((lens[pa] * lens[pb]).sum())
+    quat, euc, libm = FrameCost.eef(), FrameCost.euclidean(8), FrameCost.eef(acos="libm")
+    for c in (quat, euc, libm):  # compile (or load the cache) outside the timing
+        distance_matrix(seqs[:LANES + 2], c, threads=1)
+
+    runs: dict[str, float] = {}
+    runs["finevla quat (full cost)"], M_quat = best_of(
+        lambda: distance_matrix(seqs, quat, threads=a.threads), a.repeat)
+    runs["finevla euclidean"], (d_euc, _) = best_of(
+        lambda: pair_distances(seqs, pa, pb, euc, threads=a.threads), a.repeat)
+    runs["dtaidistance euclidean"], R = best_of(
+        lambda: dtw_ndim.distance_matrix_fast(seqs, inner_dist="euclidean", parallel=True),
+        a.repeat)
+    if not a.no_tslearn:
+        from tslearn.metrics import cdist_dtw
+        from tslearn.utils import to_time_series_dataset
+
+        ds = to_time_series_dataset(seqs)
+        cdist_dtw(ds[:4], n_jobs=1)
+        runs["tslearn cdist_dtw"], _ = best_of(lambda: cdist_dtw(ds, n_jobs=a.threads), 1)
+
+    ref = np.asarray(R)[pa, pb]
+    rel = float(np.max(np.abs(d_euc - ref) / np.maximum(ref, 1e-300)))
+    assert rel <= 1e-9, f"euclidean variant differs from dtaidistance: max rel {rel:.3g}"
+    M_libm = distance_matrix(seqs, libm, threads=a.threads)
+    acc = float(np.max(np.abs(M_quat - M_libm)))
+    rel_acc = float(np.max(np.abs(M_quat - M_libm)[pa, pb] / M_libm[pa, pb]))
+
+    base = runs["dtaidistance euclidean"]
+    print(f"workload: N={a.n}, lengths {lens.min()}-{lens.max()}, dim 8, "
+          f"{len(pa)} pairs, {cells / 1e6:.1f} Mcells, threads={a.threads}, lanes={LANES}")
+    print(f"{'implementation':28s} {'seconds':>8s} {'Mcell/s':>9s} {'vs dtai':>8s}")
+    out = {}
+    for name, sec in runs.items():
+        mc = cells / sec / 1e6
+        out[name] = {"seconds": sec, "mcell_per_s": mc, "ratio_vs_dtaidistance": base / sec}
+        print(f"{name:28s} {sec:8.3f} {mc:9.1f} {base / sec:7.2f}x")
+    print(f"euclidean vs dtaidistance: max relative difference {rel:.2e} (<= 1e-9)")
+    print(f"polynomial vs libm arccos, normalised distances: max abs {acc:.2e}, "
+          f"max rel {rel_acc:.2e}")
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump({"cells": cells, "threads": a.threads, "runs": out,
+                       "euclid_max_rel_vs_dtai": rel, "poly_vs_libm_max_abs": acc,
+                       "poly_vs_libm_max_rel": rel_acc}, f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
