@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from finevla_policy.sim.tasks import TaskSpec, Variant, select_tasks
+from finevla_policy.sim.tasks import CONTROL_FREQ, TaskSpec, Variant, select_tasks
 
 GENERATOR_VERSION = 1  # bump when demos or the recorded layout change
 MANIFEST = "finevla_sim.json"
@@ -88,14 +88,34 @@ def generate_dataset(spec, out_dir: Path, *, source: str = "sim", progress: bool
     return out_dir
 
 
+def _quiet_writers() -> None:
+    """Silence per-episode progress bars of ``datasets`` and the video encoder's log."""
+    import logging
+    import os
+
+    import datasets
+
+    os.environ.setdefault("SVT_LOG", "1")  # SVT-AV1: errors only
+
+    datasets.disable_progress_bars()
+    try:
+        import av
+
+        av.logging.set_level(av.logging.ERROR)
+    except (ImportError, AttributeError):
+        pass
+    logging.getLogger("mani_skill").setLevel(logging.ERROR)
+
+
 def _record(plans: list[EpisodePlan], spec, root: Path, source: str, progress: bool):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from tqdm import tqdm
 
-    from finevla_policy.sim.envs import CONTROL_FREQ, make_env
+    from finevla_policy.sim.envs import make_env
     from finevla_policy.sim.recording import add_demo, features, ground_truth_row
     from finevla_policy.sim.rollout import run_demo
 
+    _quiet_writers()
     cams = list(spec.cameras)
     bimanual = plans[0].task.bimanual
     ds = LeRobotDataset.create(repo_id=f"finevla/{source}", fps=CONTROL_FREQ, root=root,

@@ -16,26 +16,25 @@ from finevla_policy.sim import vulkan
 
 vulkan.configure()
 
-import numpy as np  # noqa: E402
-import sapien  # noqa: E402
-import torch  # noqa: E402
-from mani_skill.agents.multi_agent import MultiAgent  # noqa: E402
-from mani_skill.envs import sapien_env  # noqa: E402
-from mani_skill.envs.sapien_env import BaseEnv  # noqa: E402
-from mani_skill.sensors.camera import CameraConfig  # noqa: E402
-from mani_skill.utils import sapien_utils  # noqa: E402
-from mani_skill.utils.building import actors  # noqa: E402
-from mani_skill.utils.registration import register_env  # noqa: E402
-from mani_skill.utils.scene_builder.table import TableSceneBuilder  # noqa: E402
-from mani_skill.utils.structs.pose import Pose  # noqa: E402
-from mani_skill.utils.structs.types import SimConfig  # noqa: E402
-from transforms3d.euler import euler2quat  # noqa: E402
+import numpy as np
+import sapien
+import torch
+from mani_skill.agents.multi_agent import MultiAgent
+from mani_skill.envs import sapien_env
+from mani_skill.envs.sapien_env import BaseEnv
+from mani_skill.sensors.camera import CameraConfig
+from mani_skill.utils import sapien_utils
+from mani_skill.utils.building import actors
+from mani_skill.utils.registration import register_env
+from mani_skill.utils.scene_builder.table import TableSceneBuilder
+from mani_skill.utils.structs.pose import Pose
+from mani_skill.utils.structs.types import SimConfig
+from transforms3d.euler import euler2quat
 
-from finevla_policy.sim.tasks import TaskSpec, Variant, get_task  # noqa: E402
+from finevla_policy.sim.tasks import CONTROL_FREQ, TaskSpec, Variant, get_task
 
 CUBE = 0.02  # cube half size (m)
 ZONE_R = 0.055  # target zone radius (m)
-CONTROL_FREQ = 10  # Hz: recorded fps
 SIM_FREQ = 100
 COLORS = {"red": [0.85, 0.1, 0.1, 1], "blue": [0.1, 0.2, 0.85, 1],
           "green": [0.1, 0.7, 0.2, 1], "yellow": [0.9, 0.8, 0.1, 1],
@@ -43,7 +42,8 @@ COLORS = {"red": [0.85, 0.1, 0.1, 1], "blue": [0.1, 0.2, 0.85, 1],
 SINGLE_BASE = (-0.615, 0.0, 0.0)
 BIMANUAL_BASES = {"left": (-0.56, 0.26, 0.0), "right": (-0.56, -0.26, 0.0)}
 HOME_QPOS = np.array([0.0, np.pi / 8, 0.0, -np.pi * 5 / 8, 0.0, np.pi * 3 / 4, np.pi / 4, 0.04, 0.04])
-BIMANUAL_HOME_QPOS = np.array([0.0, -0.15, 0.0, -2.3, 0.0, 2.15, np.pi / 4, 0.04, 0.04])
+# retracted (TCP ~0.38 m in front of the base, 0.33 m up): the idle arm stays out of the way
+BIMANUAL_HOME_QPOS = np.array([0.0, -0.5, 0.0, -2.6, 0.0, 2.1, np.pi / 4, 0.04, 0.04])
 
 
 def wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
@@ -150,7 +150,7 @@ class PrimitiveTableSceneBuilder(TableSceneBuilder):
 class FineVLAEnv(BaseEnv):
     """Shared scene (table, one Panda, cameras) and bookkeeping of the suite's envs."""
 
-    SUPPORTED_ROBOTS = ["panda"]
+    SUPPORTED_ROBOTS = ["panda"]  # noqa: RUF012 (ManiSkill class attribute)
     task: TaskSpec
     object_names: tuple[str, ...] = ()
     zone_names: tuple[str, ...] = ()
@@ -185,10 +185,10 @@ class FineVLAEnv(BaseEnv):
 
     def _cameras(self) -> list[CameraConfig]:
         s = self.camera_size
-        front = sapien_utils.look_at(eye=[0.45, 0.0, 0.45], target=[-0.1, 0.0, 0.05])
-        side = sapien_utils.look_at(eye=[-0.05, 0.55, 0.4], target=[-0.05, 0.0, 0.05])
-        return [CameraConfig("base_camera", front, s, s, np.pi / 2.2, 0.01, 100),
-                CameraConfig("side_camera", side, s, s, np.pi / 2.2, 0.01, 100)]
+        front = sapien_utils.look_at(eye=[0.3, 0.0, 0.34], target=[-0.12, 0.0, 0.0])
+        side = sapien_utils.look_at(eye=[-0.05, 0.42, 0.32], target=[-0.05, 0.0, 0.03])
+        return [CameraConfig("base_camera", front, s, s, 1.25, 0.01, 100),
+                CameraConfig("side_camera", side, s, s, 1.25, 0.01, 100)]
 
     @property
     def _default_human_render_camera_configs(self):
@@ -321,15 +321,16 @@ class ColorEnv(FineVLAEnv):
 class ApproachEnv(FineVLAEnv):
     task = get_task("FineVLA-Approach-v1")
     object_names = ("block",)
-    BLOCK_HALF = (CUBE, CUBE, 0.04)
+    BLOCK_HALF = (CUBE, CUBE, 0.05)
 
     def _build_objects(self):
         return {"block": actors.build_box(self.scene, half_sizes=list(self.BLOCK_HALF),
                                           color=COLORS["yellow"], name="block",
-                                          initial_pose=sapien.Pose(p=[0, 0, 0.04]))}
+                                          initial_pose=sapien.Pose(p=[0, 0, 0.05]))}
 
     def _layout(self, rng):
-        return {"block": (0.02 + rng.uniform(-0.04, 0.04), rng.uniform(-0.06, 0.02),
+        # a horizontal hand low over the table is near the Panda's reach: keep it close
+        return {"block": (-0.02 + rng.uniform(-0.04, 0.04), -0.05 + rng.uniform(-0.03, 0.03),
                           self.BLOCK_HALF[2], rng.uniform(-0.3, 0.3))}
 
     def approach_direction(self) -> str | None:
@@ -388,7 +389,7 @@ class ArmEnv(FineVLAEnv):
     """Two Pandas side by side (bases at y = +-0.26 facing +x): "left" is +y."""
 
     task = get_task("FineVLA-Arm-v1")
-    SUPPORTED_ROBOTS = [("panda", "panda")]
+    SUPPORTED_ROBOTS = [("panda", "panda")]  # noqa: RUF012
     object_names = ("cube",)
     zone_names = ("left_zone", "right_zone")
     arm_names = ("left", "right")
@@ -398,7 +399,7 @@ class ArmEnv(FineVLAEnv):
 
     def _cameras(self) -> list[CameraConfig]:
         s = self.camera_size
-        front = sapien_utils.look_at(eye=[0.5, 0.0, 0.5], target=[-0.15, 0.0, 0.0])
+        front = sapien_utils.look_at(eye=[0.4, 0.0, 0.42], target=[-0.12, 0.0, 0.0])
         back = sapien_utils.look_at(eye=[-0.95, 0.0, 0.75], target=[0.05, 0.0, 0.0])
         return [CameraConfig("base_camera", front, s, s, np.pi / 2.2, 0.01, 100),
                 CameraConfig("side_camera", back, s, s, np.pi / 2.5, 0.01, 100)]
@@ -426,9 +427,9 @@ class ArmEnv(FineVLAEnv):
     def _layout(self, rng):
         return {"cube": (0.06 + rng.uniform(-0.03, 0.03), rng.uniform(-0.03, 0.03), CUBE,
                          rng.uniform(-0.7, 0.7)),
-                "left_zone": (-0.06 + rng.uniform(-0.02, 0.02), 0.2 + rng.uniform(-0.02, 0.02),
+                "left_zone": (-0.03 + rng.uniform(-0.02, 0.02), 0.19 + rng.uniform(-0.02, 0.02),
                               0.0005, 0.0),
-                "right_zone": (-0.06 + rng.uniform(-0.02, 0.02), -0.2 + rng.uniform(-0.02, 0.02),
+                "right_zone": (-0.03 + rng.uniform(-0.02, 0.02), -0.19 + rng.uniform(-0.02, 0.02),
                                0.0005, 0.0)}
 
     def _success(self):

@@ -28,7 +28,7 @@ OBJECTS: dict[str, dict[str, str]] = {
     "cube": {"category": "cube", "colour": "red", "material": "rigid plastic",
              "shape": "cube", "size": "4 cm"},
     "block": {"category": "block", "colour": "yellow", "material": "rigid plastic",
-              "shape": "upright square prism", "size": "4 x 4 x 8 cm"},
+              "shape": "upright square prism", "size": "4 x 4 x 10 cm"},
     "bar": {"category": "bar", "colour": "wood with a red tip", "material": "wood",
             "shape": "rectangular bar", "size": "10 x 4 x 4 cm"},
 }

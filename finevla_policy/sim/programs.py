@@ -24,19 +24,20 @@ from finevla_policy.sim.scripted import (
 CUBE = 0.02
 GRASP_DZ = 0.003  # TCP a little above the object's centre for top grasps
 MAX_ATTEMPTS = 3
+BLOCK_HALF_Z = 0.05  # the Approach task's block: 4 x 4 x 10 cm
 
 
 def _attempt_top_grasp(ex: Executor, st: Strategy, obj: str, *, symmetry: float,
-                       grasp_z: float, miss: bool, attempt: int) -> bool:
+                       grasp_z: float, miss: bool, attempt: int, miss_extra: float) -> bool:
     """Hover, descend, close; return whether the object is held."""
     u, arm = ex.u, st.arm
     pose = u.object_pose(obj)
     yaw = grasp_yaw(yaw_of(pose[3:]), symmetry, st.yaw_face, st.yaw_jitter_deg,
-                    center=st.extra.get("yaw_center", 0.75))
+                    delta=math.radians(st.extra.get("turn_deg", 0.0)))
     q = down_quat(yaw)
     xy = pose[:2].copy()
     if miss:  # off along the TCP x axis (perpendicular to the fingers' closing direction)
-        xy += st.miss_offset * np.array([math.cos(yaw), math.sin(yaw)])
+        xy += (st.miss_offset + miss_extra) * np.array([math.cos(yaw), math.sin(yaw)])
     hover = np.array([*xy, grasp_z + st.pregrasp_height])
     ex.begin("approach", arm, attempt=attempt)
     ex.move(arm, hover, q, speed=st.speed, shape="arc" if st.path == "arc" else "line",
@@ -54,11 +55,16 @@ def _attempt_top_grasp(ex: Executor, st: Strategy, obj: str, *, symmetry: float,
 
 
 def pick(ex: Executor, st: Strategy, obj: str, *, symmetry: float = math.pi / 2,
-         grasp_z: float = CUBE + GRASP_DZ) -> int:
-    """Grasp ``obj`` from above; returns the number of attempts (0 = never held)."""
+         grasp_z: float = CUBE + GRASP_DZ, miss_extra: float = 0.0) -> int:
+    """Grasp ``obj`` from above; returns the number of attempts (0 = never held).
+
+    A planned miss lands ``miss_offset + miss_extra`` off along the TCP x axis (for a bar,
+    its long axis: ``miss_extra`` takes it past the end).
+    """
     for attempt in range(1, MAX_ATTEMPTS + 1):
         if _attempt_top_grasp(ex, st, obj, symmetry=symmetry, grasp_z=grasp_z,
-                              miss=st.retry and attempt == 1, attempt=attempt):
+                              miss=st.retry and attempt == 1, attempt=attempt,
+                              miss_extra=miss_extra):
             return attempt
     return 0
 
@@ -119,10 +125,9 @@ def run_arm(ex: Executor, st: Strategy, params: dict) -> None:
 
 
 def run_rotate(ex: Executor, st: Strategy, params: dict) -> None:
-    u, arm = ex.u, st.arm
+    arm = st.arm
     delta = math.radians(params["angle_deg"])
-    st.extra["yaw_center"] = 0.75 - delta / 2
-    if not pick(ex, st, "bar", symmetry=math.pi):
+    if not pick(ex, st, "bar", symmetry=math.pi, miss_extra=0.04):
         return
     cur = ex.target[arm]
     ex.begin("lift", arm)
@@ -137,7 +142,7 @@ def run_rotate(ex: Executor, st: Strategy, params: dict) -> None:
 
 def run_approach(ex: Executor, st: Strategy, params: dict) -> None:
     if params["approach"] == "top":
-        if pick(ex, st, "block", grasp_z=0.08 - 0.015):
+        if pick(ex, st, "block", grasp_z=2 * BLOCK_HALF_Z - 0.015):
             _lift_and_hold(ex, st)
         return
     for attempt in range(1, MAX_ATTEMPTS + 1):
@@ -158,7 +163,7 @@ def _side_grasp(ex: Executor, st: Strategy, attempt: int, miss: bool) -> bool:
     pose = u.object_pose("block")
     q = _side_quat(yaw_of(pose[3:]), st.yaw_jitter_deg)
     z_axis = Rotation.from_quat(q).apply([0, 0, 1])
-    grasp = pose[:3] + np.array([0, 0, 0.005])
+    grasp = pose[:3] + np.array([0, 0, 0.015])
     if miss:
         grasp = grasp + np.array([0, 0, 0.055])  # closes above the block's top
     standoff = grasp - z_axis * (0.06 + st.pregrasp_height * 0.6)
@@ -191,4 +196,4 @@ PROGRAMS = {"FineVLA-Color-v1": run_color, "FineVLA-Stack-v1": run_stack,
             "FineVLA-Arm-v1": run_arm, "FineVLA-Rotate-v1": run_rotate,
             "FineVLA-Approach-v1": run_approach}
 
-__all__ = ["PROGRAMS", "DOWN"]
+__all__ = ["DOWN", "PROGRAMS"]

@@ -65,6 +65,7 @@ def sample_strategy(task: TaskSpec, variant: Variant, rng: np.random.Generator,
         miss_offset=float(rng.uniform(0.04, 0.055)),
         grip_steps=int(rng.integers(4, 7)),
         arm=arm,
+        extra={"turn_deg": float(variant.params.get("angle_deg", 0.0))},
     )
 
 
@@ -77,6 +78,13 @@ class StepMark:
     info: dict[str, Any] = field(default_factory=dict)
 
 
+def _canon(q_xyzw: np.ndarray) -> np.ndarray:
+    """Unit quaternion with w >= 0 (the same rotation)."""
+    q = np.asarray(q_xyzw, dtype=np.float64)
+    q = q / np.linalg.norm(q)
+    return -q if q[3] < 0 else q
+
+
 def yaw_of(q_xyzw: np.ndarray) -> float:
     return float(Rotation.from_quat(q_xyzw).as_euler("ZYX")[0])
 
@@ -87,11 +95,22 @@ def down_quat(yaw: float) -> np.ndarray:
 
 
 def grasp_yaw(obj_yaw: float, symmetry: float, face: int, jitter_deg: float,
-              center: float = YAW_CENTER) -> float:
-    """A TCP yaw aligned with the object's faces, near ``center``, on face ``face``."""
-    base = obj_yaw + symmetry * round((center - obj_yaw) / symmetry)
-    alt = base - symmetry if base > center else base + symmetry
-    choice = base if face == 0 or abs(alt - center) > 1.3 else alt
+              delta: float = 0.0) -> float:
+    """A TCP yaw aligned with the object's faces that leaves room to turn by ``delta``.
+
+    Panda's wrist joint is ``q7 ~ 0.78 - yaw`` within [-2.9, 2.9], and the TCP must turn
+    there from its home yaw 0 along the short way (|yaw| < pi), so the start and end yaw
+    must both lie in about [-2.0, 2.8]. Among the symmetric yaws in that window the one
+    nearest the window's centre is face 0; face 1 is the next one if it is not far off.
+    """
+    lo, hi = -2.0 - min(delta, 0.0), 2.8 - max(delta, 0.0)
+    center = YAW_CENTER - delta / 2
+    cands = [obj_yaw + k * symmetry for k in range(-6, 7)]
+    cands = sorted((c for c in cands if lo <= c <= hi), key=lambda c: abs(c - center))
+    if not cands:
+        raise ValueError(f"no grasp yaw for object yaw {obj_yaw:.2f} turning by {delta:.2f}")
+    choice = cands[1] if face == 1 and len(cands) > 1 and abs(cands[1] - center) < 1.3 \
+        else cands[0]
     return choice + math.radians(jitter_deg)
 
 
@@ -113,7 +132,7 @@ class Executor:
 
     # -- low level ----------------------------------------------------------------------
     def _env_action(self):
-        from finevla_policy.sim.envs import ArmEnv, BIMANUAL_BASES, SINGLE_BASE
+        from finevla_policy.sim.envs import BIMANUAL_BASES, SINGLE_BASE, ArmEnv
 
         out = {}
         for a in self.arms:
@@ -127,7 +146,8 @@ class Executor:
         return out["main"]
 
     def tick(self) -> None:
-        action = {a: np.concatenate([self.target[a], [self.grip[a]]]) for a in self.arms}
+        action = {a: np.concatenate([self.target[a][:3], _canon(self.target[a][3:]),
+                                     [self.grip[a]]]) for a in self.arms}
         self.record_frame(self, action)
         self.obs, _, _, _, info = self.env.step(self._env_action())
         self.info = info

@@ -15,6 +15,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+CONTROL_FREQ = 10  # Hz: control rate of every env and the recorded fps
+
 
 @dataclass(frozen=True)
 class Variant:

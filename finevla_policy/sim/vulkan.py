@@ -82,7 +82,7 @@ def vulkan_status() -> tuple[bool, str]:
     """(available, reason). Probes SAPIEN's renderer in a subprocess (a crash stays there)."""
     env = dict(os.environ)
     try:
-        out = subprocess.run([sys.executable, "-c", _PROBE], capture_output=True, text=True,
+        out = subprocess.run([sys.executable, "-c", _PROBE], capture_output=True, text=True, check=False,
                              timeout=120, env=env, cwd=PROJECT_ROOT)
     except subprocess.TimeoutExpired:
         return False, "probing SAPIEN's Vulkan renderer timed out"
