@@ -45,11 +45,21 @@ def best_of(fn, repeat: int) -> tuple[float, object]:
     return best, res
 
 
+def best_of_rounds(fns: dict, rounds: int) -> tuple[dict[str, float], dict[str, object]]:
+    best = {k: float("inf") for k in fns}
+    res: dict[str, object] = {}
+    for _ in range(rounds):
+        for k, fn in fns.items():
+            t, res[k] = best_of(fn, 1)
+            best[k] = min(best[k], t)
+    return best, res
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=150)
     ap.add_argument("--threads", type=int, default=os.cpu_count() or 1)
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--no-tslearn", action="store_true")
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
@@ -67,21 +77,23 @@ def main(argv: list[str] | None = None) -> int:
     for c in (quat, euc, libm):  # compile (or load the cache) outside the timing
         distance_matrix(seqs[:LANES + 2], c, threads=1)
 
-    runs: dict[str, float] = {}
-    runs["finevla quat (full cost)"], M_quat = best_of(
-        lambda: distance_matrix(seqs, quat, threads=a.threads), a.repeat)
-    runs["finevla euclidean"], (d_euc, _) = best_of(
-        lambda: pair_distances(seqs, pa, pb, euc, threads=a.threads), a.repeat)
-    runs["dtaidistance euclidean"], R = best_of(
-        lambda: dtw_ndim.distance_matrix_fast(seqs, inner_dist="euclidean", parallel=True),
-        a.repeat)
+    fns = {
+        "finevla quat (full cost)": lambda: distance_matrix(seqs, quat, threads=a.threads),
+        "finevla euclidean": lambda: pair_distances(seqs, pa, pb, euc, threads=a.threads),
+        "dtaidistance euclidean": lambda: dtw_ndim.distance_matrix_fast(
+            seqs, inner_dist="euclidean", parallel=True),
+    }
+    # rounds interleave the implementations, so load from other processes hits all alike
+    runs, results = best_of_rounds(fns, a.repeat)
+    M_quat, (d_euc, _), R = (results[k] for k in fns)
     if not a.no_tslearn:
         from tslearn.metrics import cdist_dtw
         from tslearn.utils import to_time_series_dataset
 
         ds = to_time_series_dataset(seqs)
         cdist_dtw(ds[:4], n_jobs=1)
-        runs["tslearn cdist_dtw"], _ = best_of(lambda: cdist_dtw(ds, n_jobs=a.threads), 1)
+        t, _ = best_of(lambda: cdist_dtw(ds, n_jobs=a.threads), 1)
+        runs["tslearn cdist_dtw"] = t
 
     ref = np.asarray(R)[pa, pb]
     rel = float(np.max(np.abs(d_euc - ref) / np.maximum(ref, 1e-300)))

@@ -43,6 +43,8 @@ def _canonical(finevla: FineVLAResource, source: str) -> tuple[pl.DataFrame, pl.
 
 @dg.asset(partitions_def=source_partitions, group_name="dedupe", kinds={"numba", "numpy"},
           deps=[dg.AssetKey("canonical_episodes")],
+          # one DTW step per Dask worker at a time (it uses all the worker's cores)
+          op_tags={"dagster-dask/resource_requirements": {"dtw": 1}},
           description="Path-length-normalised DTW matrix per task (SPEC §3).")
 def dtw_distances(context: dg.AssetExecutionContext, finevla: FineVLAResource
                   ) -> dg.MaterializeResult:

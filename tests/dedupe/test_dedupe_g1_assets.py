@@ -28,7 +28,7 @@ def test_g1_end_to_end(g1_v21: Path) -> None:
     frames, episodes, fm = g1_canonical(g1_v21)
     assert episodes.height == 12 and frames["action.left_arm"].dtype == pl.Array(pl.Float64, 7)
     gated, info = consistency_gate(frames, episodes, fm, Thresholds(), DTWSpec())
-    assert info["judged"] == 12 and info["skipped"] is None
+    assert info["judged"] == 12 and info["skipped"] is None and info["rejected"] == 0
     assert info["slices"] == ["left_arm", "right_arm", "left_hand", "right_hand"]
     assert gated["consistency_dtw"].null_count() == 0 and info["threshold"] > 0
     mats = compute_task_matrices(frames, gated, fm, DTWSpec())
