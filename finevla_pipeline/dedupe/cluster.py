@@ -57,7 +57,8 @@ def choose_cut(heights: np.ndarray) -> tuple[int | None, str]:
     i = int(np.argmax(gaps))
     if gaps[i] <= 0:
         return None, "no positive gap between merge heights: one cluster"
-    return i, f"largest relative gap {gaps[i]:.4g} between heights {lower[i]:.4g} and {upper[i]:.4g}"
+    return i, (f"largest relative gap {gaps[i]:.4g} between heights {lower[i]:.4g} "
+               f"and {upper[i]:.4g}")
 
 
 def _relabel(raw: np.ndarray) -> np.ndarray:

@@ -124,7 +124,8 @@ class FrameCost:
 
     @classmethod
     def euclidean(cls, dim: int, weight: float = 1.0) -> FrameCost:
-        """Plain ``weight·‖x − y‖₂`` over all dims (dtaidistance's ``inner_dist='euclidean'``)."""
+        """Plain ``weight·‖x − y‖₂`` over all dims (dtaidistance's
+        ``inner_dist='euclidean'``)."""
         return cls((CostSlice("joint", 0, dim),), w_pos=weight)
 
     @classmethod
@@ -138,7 +139,8 @@ class FrameCost:
             if gripper_dims:
                 slices.append(CostSlice("gripper", off, gripper_dims, arm=str(a)))
                 off += gripper_dims
-        return cls(tuple(slices), w_pos=w_pos, w_rot=w_rot, w_grip=w_grip, acos=acos)  # type: ignore[arg-type]
+        return cls(tuple(slices), w_pos=w_pos, w_rot=w_rot, w_grip=w_grip,
+                   acos=acos)  # type: ignore[arg-type]
 
     def with_weights(self, w_pos: float, w_rot: float, w_grip: float) -> FrameCost:
         return FrameCost(self.slices, w_pos=w_pos, w_rot=w_rot, w_grip=w_grip, acos=self.acos)

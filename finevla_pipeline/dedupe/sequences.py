@@ -139,8 +139,8 @@ def task_sequences(frames_df: pl.DataFrame, episodes_df: pl.DataFrame, field_map
     """One entry per task of the kept episodes, tasks and episodes in sorted order."""
     layout = dedupe_layout(field_map, spec)
     kept = episodes_df.filter(pl.col("kept")) if "kept" in episodes_df.columns else episodes_df
-    mats = episode_matrices(frames_df.filter(pl.col("episode_id").is_in(kept["episode_id"])),
-                            layout.columns)
+    ids = kept["episode_id"].to_list()
+    mats = episode_matrices(frames_df.filter(pl.col("episode_id").is_in(ids)), layout.columns)
     out = []
     for task in sorted({str(t) for t in kept["task"].to_list()}):
         ids = sorted((e for e in kept.filter(pl.col("task") == task)["episode_id"].to_list()

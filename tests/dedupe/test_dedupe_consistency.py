@@ -93,5 +93,6 @@ def test_non_finite_frames_fail_loudly() -> None:
     arr = np.stack(frames["state.arm"].to_numpy()).copy()
     arr[5, 0] = np.nan
     frames = frames.with_columns(pl.Series("state.arm", arr, dtype=pl.Array(pl.Float64, 7)))
-    with pytest.raises(ValueError, match=r"episode syn/0 has a non-finite value in state.arm at frame_index 5"):
+    msg = r"episode syn/0 has a non-finite value in state.arm at frame_index 5"
+    with pytest.raises(ValueError, match=msg):
         consistency_gate(frames, episodes, EEF_FIELD_MAP, Thresholds())

@@ -46,7 +46,8 @@ def _config(tmp_path: Path) -> Path:
     cfg = tmp_path / "finevla.yaml"
     cfg.write_text(
         "data_root: data\nsources:\n"
-        f"  - name: g1\n    format: lerobot\n    path: {REPO.parent / 'shared/data/real/g1_pick_bottle_v21'}\n"
+        f"  - name: g1\n    format: lerobot\n"
+        f"    path: {REPO.parent / 'shared/data/real/g1_pick_bottle_v21'}\n"
         "    preset: g1_inspire_26\n"
         "  - name: sim\n    format: lerobot\n    path: unused\n    field_map:\n"
         "      slices:\n"
@@ -125,8 +126,9 @@ def test_materialize_two_tasks_planted(tmp_path: Path, dagster_home: Path) -> No
 
 def test_missing_canonical_names_the_file(tmp_path: Path, dagster_home: Path) -> None:
     cfg = _config(tmp_path)
-    with pytest.raises(Exception, match=r"frames.parquet: not found; materialize canonical_episodes"):
-        dg.materialize([dtw_distances], resources={"finevla": FineVLAResource(config_path=str(cfg))},
+    with pytest.raises(Exception, match=r"frames.parquet: not found; materialize canonical_ep"):
+        dg.materialize([dtw_distances],
+                       resources={"finevla": FineVLAResource(config_path=str(cfg))},
                        partition_key="g1", instance=dg.DagsterInstance.get())
 
 
