@@ -75,6 +75,7 @@ def _check_results(index: pl.DataFrame, episodes: pl.DataFrame, frames: pl.DataF
 def canonical_episodes(context: dg.AssetExecutionContext, finevla: FineVLAResource
                        ) -> dg.MaterializeResult:
     from finevla_pipeline.canonical.pipeline import canonicalize_source
+    from finevla_pipeline.dedupe.consistency import consistency_gate
 
     cfg, root = finevla.config(), finevla.root()
     src = cfg.source(context.partition_key)
@@ -88,6 +89,11 @@ def canonical_episodes(context: dg.AssetExecutionContext, finevla: FineVLAResour
         dataset_dir = index["dataset_dir"][0] if index.height else str(root.raw_dataset_dir(src.name))
         frames, episodes = canonicalize_source(dataset_dir, index, field_map, src.thresholds,
                                                src.name)
+        # SPEC §2, second half: action targets vs next states (DTW), then keep kept frames only
+        episodes, gate = consistency_gate(frames, episodes, field_map, src.thresholds, cfg.dtw,
+                                          threads=cfg.dtw.threads)
+        frames = frames.filter(pl.col("episode_id").is_in(
+            episodes.filter(pl.col("kept"))["episode_id"].implode()))
         with atomic_dir(root.canonical_dir(src.name)) as tmp:
             write_parquet(frames, tmp / "frames.parquet")
             write_parquet(episodes, tmp / "episodes.parquet")
@@ -100,6 +106,12 @@ def canonical_episodes(context: dg.AssetExecutionContext, finevla: FineVLAResour
             "frames": frames.height,
             "rejected_by_reason": counts_by(episodes.filter(~pl.col("kept")), "reason_code"),
             "video_status": counts_by(episodes, "video_status"),
+            "consistency_threshold": gate.get("threshold"),
+            "consistency_threshold_source": str(gate.get("threshold_source")),
+            "consistency_rejected": int(gate.get("rejected") or 0),
+            "consistency_judged": int(gate.get("judged") or 0),
+            "consistency_skipped": str(gate.get("skipped") or "no"),
+            "consistency_skipped_slices": dg.MetadataValue.json(gate.get("skipped_slices") or {}),
             "mean_sq_jerk_median": float(kept["mean_sq_jerk"].median() or 0.0)
             if kept.height else 0.0,
             "frames_path": dg.MetadataValue.path(str(root.canonical_frames(src.name))),

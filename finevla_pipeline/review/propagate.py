@@ -75,15 +75,27 @@ def propagate(rows: list[dict[str, Any]], clusters: pl.DataFrame | None,
     reps = {str(r["cluster"]): r["episode_id"] for r in
             cl.filter(pl.col(c_rep)).select("cluster", "episode_id").iter_rows(named=True)}
     by_episode = {r["episode_id"]: r for r in rows}
+    per_rep = "rep_episode_ids" in cl.columns and "rep_distances" in cl.columns
     out = []
     for m in cl.filter(~pl.col(c_rep)).iter_rows(named=True):
-        rep_row = by_episode.get(reps.get(m["cluster"], ""))
-        if rep_row is None or m["episode_id"] in decided_episodes:
+        if m["episode_id"] in decided_episodes:
             continue
+        if per_rep:
+            # the nearest *verified* representative of the member's cluster, with its distance
+            pairs = sorted(zip(m["rep_distances"] or [], m["rep_episode_ids"] or [],
+                               strict=False))
+            hit = next(((d, by_episode[e]) for d, e in pairs if e in by_episode), None)
+            if hit is None:
+                continue
+            dist, rep_row = hit
+        else:
+            rep_row = by_episode.get(reps.get(m["cluster"], ""))
+            if rep_row is None:
+                continue
+            dist = m[c_dist]
         limit = max_distance
         if limit is None and c_rad is not None and m[c_rad] is not None:
             limit = float(m[c_rad])
-        dist = m[c_dist]
         if dist is None or (limit is not None and float(dist) > limit):
             continue
         out.append({**rep_row, "episode_id": m["episode_id"],

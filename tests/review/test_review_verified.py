@@ -153,3 +153,27 @@ def test_oracle_checks_each_dimension() -> None:
     v = oracle.check_draft("Lift the block, then grasp it from above.",
                            "Approach the block from above, grasp its top and lift it.")
     assert v["temporal_order"] == "fail" and v["contact_region"] == "fail"
+
+
+def test_propagation_uses_nearest_verified_representative():
+    """Two representatives in one cluster: a member takes the nearest one that is verified,
+    with the distance to *that* representative, and stays unlabelled beyond the maximum."""
+    from finevla_pipeline.review.propagate import propagate
+
+    clusters = pl.DataFrame({
+        "episode_id": ["s/0", "s/1", "s/2", "s/3"],
+        "episode_index": [0, 1, 2, 3],
+        "task": ["t"] * 4,
+        "cluster": ["c/0"] * 4,
+        "is_representative": [True, True, False, False],
+        "rep_episode_ids": [["s/0", "s/1"]] * 4,
+        "rep_distances": [[0.0, 0.9], [0.9, 0.0], [0.2, 0.6], [2.5, 3.0]],
+        "dist_to_rep": [0.0, 0.0, 0.2, 2.5],
+    })
+    # only s/1 (the farther rep for member s/2) is verified
+    rows = [{"episode_id": "s/1", "episode_index": 1, "task": "t", "steps_json": "{}"}]
+    out = propagate(rows, clusters, decided_episodes={"s/1"}, max_distance=1.0)
+    assert [r["episode_id"] for r in out] == ["s/2"]
+    assert out[0]["representative_episode_id"] == "s/1"
+    assert out[0]["dtw_distance"] == 0.6  # distance to s/1, not to the nearer unverified s/0
+    assert out[0]["provenance"] == "propagated"
