@@ -5,10 +5,12 @@ Standard workload (issue 3): N=150 sequences, lengths 150-250, 8-dim EEF frames 
 
     .venv/bin/python benchmarks/bench_dtw.py [--threads 2] [--repeat 3] [--n 150] [--json out]
 
-Prints Mcell/s per implementation and the ratios against dtaidistance-Euclidean, checks
-that our Euclidean variant equals dtaidistance's distances to 1e-9 relative, and reports the
-polynomial-arccos accuracy against libm arccos on the same workload. This is a benchmark,
-not a timed test: on a shared machine compare the ratios of one run.
+Prints Mcell/s per implementation and the ratios against dtaidistance-Euclidean, for our
+default fast path (``FrameCost.sqrt="fast"``) and the bit-exact path (``sqrt="ieee"``);
+checks that our fast Euclidean variant equals dtaidistance's distances to 1e-9 relative,
+and reports the fast path's accuracy against the bit-exact path and the polynomial arccos
+against libm's on the same workload. This is a benchmark, not a timed test: on a shared
+machine compare the ratios of one run.
 """
 
 from __future__ import annotations
@@ -74,7 +76,8 @@ def main(argv: list[str] | None = None) -> int:
     pa, pb = np.triu_indices(a.n, 1)
     cells = int((lens[pa] * lens[pb]).sum())
     quat, euc, libm = FrameCost.eef(), FrameCost.euclidean(8), FrameCost.eef(acos="libm")
-    for c in (quat, euc, libm):  # compile (or load the cache) outside the timing
+    quat_x, euc_x = FrameCost.eef(sqrt="ieee"), FrameCost.euclidean(8, sqrt="ieee")
+    for c in (quat, euc, libm, quat_x, euc_x):  # compile (or load the cache) outside timing
         distance_matrix(seqs[:LANES + 2], c, threads=1)
 
     fns = {
@@ -82,10 +85,13 @@ def main(argv: list[str] | None = None) -> int:
         "finevla euclidean": lambda: pair_distances(seqs, pa, pb, euc, threads=a.threads),
         "dtaidistance euclidean": lambda: dtw_ndim.distance_matrix_fast(
             seqs, inner_dist="euclidean", parallel=True),
+        "finevla quat, bit-exact": lambda: distance_matrix(seqs, quat_x, threads=a.threads),
+        "finevla euclidean, bit-exact": lambda: pair_distances(seqs, pa, pb, euc_x,
+                                                              threads=a.threads),
     }
     # rounds interleave the implementations, so load from other processes hits all alike
     runs, results = best_of_rounds(fns, a.repeat)
-    M_quat, (d_euc, _), R = (results[k] for k in fns)
+    M_quat, (d_euc, _), R, M_quat_x, (d_euc_x, _) = (results[k] for k in fns)
     if not a.no_tslearn:
         from tslearn.metrics import cdist_dtw
         from tslearn.utils import to_time_series_dataset
@@ -98,6 +104,9 @@ def main(argv: list[str] | None = None) -> int:
     ref = np.asarray(R)[pa, pb]
     rel = float(np.max(np.abs(d_euc - ref) / np.maximum(ref, 1e-300)))
     assert rel <= 1e-9, f"euclidean variant differs from dtaidistance: max rel {rel:.3g}"
+    rel_x = float(np.max(np.abs(d_euc - d_euc_x) / d_euc_x))
+    q_abs_x = float(np.max(np.abs(M_quat - M_quat_x)))
+    q_rel_x = float(np.max(np.abs(M_quat - M_quat_x)[pa, pb] / M_quat_x[pa, pb]))
     M_libm = distance_matrix(seqs, libm, threads=a.threads)
     acc = float(np.max(np.abs(M_quat - M_libm)))
     rel_acc = float(np.max(np.abs(M_quat - M_libm)[pa, pb] / M_libm[pa, pb]))
@@ -111,13 +120,17 @@ def main(argv: list[str] | None = None) -> int:
         mc = cells / sec / 1e6
         out[name] = {"seconds": sec, "mcell_per_s": mc, "ratio_vs_dtaidistance": base / sec}
         print(f"{name:28s} {sec:8.3f} {mc:9.1f} {base / sec:7.2f}x")
-    print(f"euclidean vs dtaidistance: max relative difference {rel:.2e} (<= 1e-9)")
-    print(f"polynomial vs libm arccos, normalised distances: max abs {acc:.2e}, "
+    print(f"euclidean (fast) vs dtaidistance: max relative difference {rel:.2e} (<= 1e-9)")
+    print(f"fast vs bit-exact: euclidean max rel {rel_x:.2e}; quat normalised distances "
+          f"max abs {q_abs_x:.2e}, max rel {q_rel_x:.2e}")
+    print(f"fast (polynomial arccos) vs libm arccos, normalised distances: max abs {acc:.2e}, "
           f"max rel {rel_acc:.2e}")
     if a.json:
         with open(a.json, "w") as f:
             json.dump({"cells": cells, "threads": a.threads, "runs": out,
-                       "euclid_max_rel_vs_dtai": rel, "poly_vs_libm_max_abs": acc,
+                       "euclid_max_rel_vs_dtai": rel, "euclid_fast_vs_exact_max_rel": rel_x,
+                       "quat_fast_vs_exact_max_abs": q_abs_x,
+                       "quat_fast_vs_exact_max_rel": q_rel_x, "poly_vs_libm_max_abs": acc,
                        "poly_vs_libm_max_rel": rel_acc}, f, indent=2)
     return 0
 

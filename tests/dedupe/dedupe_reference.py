@@ -2,10 +2,10 @@
 
 Full (T+1)×(U+1) cumulative matrix, then a backtrack from the last cell choosing the
 predecessor with the smallest cumulative cost (ties: diagonal, then (i-1, j), then (i, j-1)).
-The frame cost is evaluated with the same float64 operations in the same order as the kernel
-(sums in dim order from 0.0; mean as sum times 1/width; polynomial arccos with the same
-coefficients), so results are
-bit-identical.
+The frame cost is evaluated with the same float64 operations in the same order as the
+bit-exact kernel (``FrameCost(sqrt="ieee")``: sums in dim order from 0.0; mean as sum times
+1/width; polynomial arccos with the same coefficients), so its results are bit-identical;
+the default fast kernel matches within the tolerances in tests/dedupe/test_dedupe_dtw.py.
 """
 
 from __future__ import annotations
