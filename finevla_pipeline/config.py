@@ -139,6 +139,9 @@ class Thresholds(_Strict):
     video_sample_fps: float = 4.0  # frames/s decoded for the black-segment check
     consistency: float | None = None  # action-state DTW threshold; None = median + k*MAD
     consistency_mad_k: float = 5.0
+    # the default threshold never goes below this (per-frame cost units): on clean data the
+    # MAD is ~0 and median + k*MAD alone would reject perfectly consistent episodes
+    consistency_floor: float = 0.05
 
 
 class SimSpec(_Strict):

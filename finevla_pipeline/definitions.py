@@ -9,8 +9,10 @@ from __future__ import annotations
 import importlib
 
 import dagster as dg
+from dagster_dask import dask_executor
+from dagster_k8s import k8s_job_executor
 
-from finevla_pipeline.assets.common import FineVLAResource
+from finevla_pipeline.assets.common import FineVLAResource, source_partitions
 
 ASSET_MODULES = [
     "finevla_pipeline.assets.ingest",
@@ -27,10 +29,30 @@ def _collect(attr: str) -> list:
     return out
 
 
+# The main job: every stage for one source partition (``make demo`` runs it per source).
+finevla_main = dg.define_asset_job(
+    "finevla_main", selection=dg.AssetSelection.all(), partitions_def=source_partitions,
+    description="raw ingest -> canonical -> DTW -> clusters -> representatives -> drafts "
+                "-> review queue -> verified FG -> LeRobot export, for one source.")
+
+# Beyond one machine: the same stages with Dagster's dask or k8s executor; run configs in
+# workflows/ (one run per source partition, dtw_distances takes a whole node).
+finevla_dask = dg.define_asset_job(
+    "finevla_dask", selection=dg.AssetSelection.all(), partitions_def=source_partitions,
+    executor_def=dask_executor, description="finevla_main on a Dask cluster (dagster-dask).")
+dedupe_dask = dg.define_asset_job(
+    "dedupe_dask", selection=dg.AssetSelection.groups("dedupe"),
+    partitions_def=source_partitions, executor_def=dask_executor,
+    description="The dedupe stages on a Dask cluster.")
+dedupe_k8s = dg.define_asset_job(
+    "dedupe_k8s", selection=dg.AssetSelection.groups("dedupe"),
+    partitions_def=source_partitions, executor_def=k8s_job_executor,
+    description="The dedupe stages, one Kubernetes pod per step (dagster-k8s).")
+
 defs = dg.Definitions(
     assets=_collect("ASSETS"),
     asset_checks=_collect("CHECKS"),
     sensors=_collect("SENSORS"),
-    jobs=[],
+    jobs=[finevla_main, finevla_dask, dedupe_dask, dedupe_k8s],
     resources={"finevla": FineVLAResource()},
 )

@@ -37,8 +37,11 @@ def _threshold(d: np.ndarray, th: Thresholds) -> tuple[float | None, dict[str, A
         return None, {"threshold_source": "none: no episode could be judged"}
     med = float(np.median(d))
     mad = float(np.median(np.abs(d - med)))
-    return med + th.consistency_mad_k * mad, {
-        "threshold_source": f"median + {th.consistency_mad_k:g}*MAD", "median": med, "mad": mad}
+    value = med + th.consistency_mad_k * mad
+    source = f"median + {th.consistency_mad_k:g}*MAD"
+    if value < th.consistency_floor:
+        value, source = th.consistency_floor, f"floor ({source} = {value:.3g} is below it)"
+    return value, {"threshold_source": source, "median": med, "mad": mad}
 
 
 def _with_column(df: pl.DataFrame, name: str, values: list, dtype: pl.DataType) -> pl.DataFrame:

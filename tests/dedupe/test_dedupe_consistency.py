@@ -38,7 +38,9 @@ def test_planted_inconsistent_rejected_clean_kept() -> None:
     out, info = consistency_gate(frames, episodes, EEF_FIELD_MAP, Thresholds(), DTWSpec())
     rejected = set(out.filter(~pl.col("kept"))["episode_id"].to_list())
     assert rejected == bad, info
-    assert info["threshold_source"] == "median + 5*MAD" and info["judged"] == 30
+    # here median + 5*MAD is tiny, so the floor (Thresholds.consistency_floor) decides
+    assert info["threshold_source"].startswith("floor (median + 5*MAD") and info["judged"] == 30
+    assert info["threshold"] == Thresholds().consistency_floor
     assert info["rejected"] == 2 and info["threshold"] > info["median"]
     row = out.filter(pl.col("episode_id") == "syn/11").row(0, named=True)
     assert row["reason"].startswith("action_state_inconsistent: dtw=")
@@ -96,3 +98,15 @@ def test_non_finite_frames_fail_loudly() -> None:
     msg = r"episode syn/0 has a non-finite value in state.arm at frame_index 5"
     with pytest.raises(ValueError, match=msg):
         consistency_gate(frames, episodes, EEF_FIELD_MAP, Thresholds())
+
+
+def test_clean_source_keeps_everything_despite_tiny_mad() -> None:
+    """Perfectly consistent episodes (distances ~1e-9) are all kept: MAD ~ 0 must not make
+    median + k*MAD reject the ones a hair above the median."""
+    eps = _episodes()
+    frames, episodes = canonical_tables("syn", eps, ["t"] * len(eps))
+    out, info = consistency_gate(frames, episodes, EEF_FIELD_MAP, Thresholds(), DTWSpec())
+    assert info["rejected"] == 0 and out["kept"].all(), info
+    strict = Thresholds(consistency_floor=0.0)
+    out2, info2 = consistency_gate(frames, episodes, EEF_FIELD_MAP, strict, DTWSpec())
+    assert info2["threshold_source"] == "median + 5*MAD"
