@@ -1,5 +1,5 @@
 # Run config for a dedupe job whose executor is dagster-dask's `dask_executor`
-# (see docs/dedupe.md, "Scale"). Each source partition is one run; within a run the three
+# (see README.md, "Scale"). Each source partition is one run; within a run the three
 # dedupe steps go to the Dask cluster, and dtw_distances uses all cores of the worker that
 # runs it (threads inside the numba kernel, GIL released), so give each worker one node and
 # one thread slot:  dask worker tcp://scheduler:8786 --nthreads 1 --nworkers 1 \

@@ -1,5 +1,5 @@
 # Run config for a dedupe job whose executor is dagster-k8s's `k8s_job_executor`
-# (see docs/dedupe.md, "Scale"): every step of every source-partition run is its own pod.
+# (see README.md, "Scale"): every step of every source-partition run is its own pod.
 # dtw_distances is the only heavy step: it asks for a whole 16-core node; FINEVLA_DTW_THREADS
 # tells the numba kernel how many threads to use (match the CPU request).
 execution:
