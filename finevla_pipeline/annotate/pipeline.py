@@ -7,6 +7,7 @@ suite, ``ground_truth.parquet`` beside the dataset for privileged object names.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -22,17 +23,39 @@ GROUND_TRUTH = "ground_truth.parquet"
 _TARGET_COLS = ("target_name", "target_object", "target")
 
 
+def _detected_target(detected: object) -> str | None:
+    """The object the sim's detector saw lifted (sim state, not the variant's label)."""
+    if not isinstance(detected, str) or not detected:
+        return None
+    try:
+        name = json.loads(detected).get("lifted_object")
+    except (json.JSONDecodeError, AttributeError) as err:
+        raise ValueError(f"ground truth 'detected' is not a JSON object: {detected[:80]!r}"
+                         ) from err
+    return name if isinstance(name, str) and name else None
+
+
 def privileged_objects(dataset_dir: Path, source: str) -> dict[str, dict[str, str]]:
-    """episode_id -> {"target": name} from the sim side table, where it names targets."""
+    """episode_id -> {"target": name} from the sim side table, where it names targets.
+
+    A column of ``_TARGET_COLS`` wins; else the sim's ``detected`` record (what its factor
+    detector read from the simulator state: the object that was actually lifted)."""
     path = dataset_dir / GROUND_TRUTH
     if not path.is_file():
         return {}
     df = pl.read_parquet(path)
-    col = next((c for c in _TARGET_COLS if c in df.columns), None)
-    if col is None or "episode_index" not in df.columns:
+    if "episode_index" not in df.columns:
         return {}
+    col = next((c for c in _TARGET_COLS if c in df.columns), None)
     out: dict[str, dict[str, str]] = {}
-    for idx, name in df.select("episode_index", col).unique("episode_index").iter_rows():
+    if col is not None:
+        pairs = df.select("episode_index", col).unique("episode_index").iter_rows()
+    elif "detected" in df.columns:
+        pairs = ((i, _detected_target(d)) for i, d in
+                 df.select("episode_index", "detected").unique("episode_index").iter_rows())
+    else:
+        return {}
+    for idx, name in pairs:
         if isinstance(name, str) and name:
             out[episode_id(source, idx)] = {"target": name.replace("_", " ")}
     return out

@@ -167,3 +167,26 @@ def test_real_g1_joint_only_drafts_invent_no_directions(g1_v21):
     for ep, steps, _ in rows:
         grasps = [s for s in steps if s.primitive == "grasp"]
         assert grasps and all("right" in s.actors for s in grasps), (ep, steps)
+
+
+def test_privileged_target_from_the_sim_detector(tmp_path):
+    """The sim side table's ``detected`` record (sim state: the object actually lifted)
+    names the target; a source without a side table gets none; bad JSON names the field."""
+    import json
+
+    import polars as pl
+    import pytest
+
+    from finevla_pipeline.annotate.pipeline import privileged_objects
+
+    assert privileged_objects(tmp_path, "sim") == {}
+    pl.DataFrame({
+        "episode_index": [0, 1, 2],
+        "detected": [json.dumps({"lifted_object": "red_cube"}),
+                     json.dumps({"lifted_object": None}), ""],
+    }).write_parquet(tmp_path / "ground_truth.parquet")
+    assert privileged_objects(tmp_path, "sim") == {"sim/0": {"target": "red cube"}}
+    pl.DataFrame({"episode_index": [0], "detected": ["{not json"]}).write_parquet(
+        tmp_path / "ground_truth.parquet")
+    with pytest.raises(ValueError, match="detected"):
+        privileged_objects(tmp_path, "sim")
