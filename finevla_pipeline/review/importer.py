@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import polars as pl
-from sqlalchemy import select
+from sqlalchemy import select, update
 
 from finevla_pipeline.review.store import Item, ReviewStore, utcnow
 from finevla_pipeline.review.textdiff import normalize_steps
@@ -85,6 +85,32 @@ def raw_info(root: DataRoot, source: str) -> dict[str, dict[str, Any]]:
     return out
 
 
+CONTEXT_FIELDS = ("cluster", "cluster_size", "is_representative", "dataset_dir", "cameras_json",
+                  "task")
+DRAFT_FIELDS = ("draft_steps_json", "draft_slots_json", "draft_hash", "annotator", "model",
+                "prompt_version")
+
+
+def _update_pending(s: Any, item_id: int, version: int, draft_hash: str,
+                    fields: dict[str, Any], rep: ImportReport) -> None:
+    """Refresh a pending item with one conditional UPDATE (``WHERE status = 'pending' AND
+    version = <the version read>``), so a verdict saved while the import runs is never
+    overwritten: that item counts as ``kept_verdict``."""
+    values = {k: fields[k] for k in CONTEXT_FIELDS}
+    changed = draft_hash != fields["draft_hash"]
+    if changed:
+        values.update({k: fields[k] for k in DRAFT_FIELDS},
+                      version=Item.version + 1, imported_at=utcnow())
+    res = s.execute(update(Item).where(Item.id == item_id, Item.status == "pending",
+                                       Item.version == version).values(**values))
+    if res.rowcount != 1:
+        rep.kept_verdict += 1  # decided (or re-versioned) since it was read: leave it
+    elif changed:
+        rep.updated += 1
+    else:
+        rep.unchanged += 1
+
+
 def import_drafts(store: ReviewStore, root: DataRoot, source: str,
                   drafts_path: Path | None = None) -> ImportReport:
     path = drafts_path or root.drafts(source)
@@ -96,7 +122,9 @@ def import_drafts(store: ReviewStore, root: DataRoot, source: str,
     clusters, raw = cluster_info(root, source), raw_info(root, source)
     c_status = _col(drafts, "status")
     with store.session() as s:
-        existing = {it.episode_id: it for it in s.scalars(select(Item).where(Item.source == source))}
+        existing = {eid: (iid, status, version, dh) for eid, iid, status, version, dh in s.execute(
+            select(Item.episode_id, Item.id, Item.status, Item.version, Item.draft_hash)
+            .where(Item.source == source))}
         for row in drafts.iter_rows(named=True):
             eid = str(row["episode_id"])
             if c_status and row[c_status] != "ok":
@@ -107,28 +135,20 @@ def import_drafts(store: ReviewStore, root: DataRoot, source: str,
             except (ValueError, TypeError) as err:
                 rep.problems.append(f"{path}: episode {eid}: {err}")
                 continue
-            it = existing.get(eid)
-            if it is None:
-                it = Item(**fields)
-                s.add(it)
-                existing[eid] = it
+            known = existing.get(eid)
+            if known is None:
+                s.add(Item(**fields))
+                existing[eid] = (None, "pending", 1, fields["draft_hash"])
                 rep.inserted += 1
                 continue
-            if it.status != "pending":
+            item_id, status, version, draft_hash = known
+            if item_id is None:  # the same episode twice in one drafts table
+                rep.problems.append(f"{path}: episode {eid}: repeated row, first one kept")
+                continue
+            if status != "pending":
                 rep.kept_verdict += 1
                 continue
-            for k in ("cluster", "cluster_size", "is_representative", "dataset_dir",
-                      "cameras_json", "task"):
-                setattr(it, k, fields[k])
-            if it.draft_hash == fields["draft_hash"]:
-                rep.unchanged += 1
-                continue
-            for k in ("draft_steps_json", "draft_slots_json", "draft_hash", "annotator",
-                      "model", "prompt_version"):
-                setattr(it, k, fields[k])
-            it.version += 1
-            it.imported_at = utcnow()
-            rep.updated += 1
+            _update_pending(s, item_id, version, draft_hash, fields, rep)
         store.audit(s, "importer", "import", source=source, file=str(path), **{
             k: v for k, v in rep.as_dict().items() if k not in ("source", "problems")})
         s.commit()

@@ -113,3 +113,35 @@ def test_sqlite_is_wal_under_data_root(env) -> None:
     assert str(env.root.review_db) in str(store.engine.url)
     with store.engine.connect() as c:
         assert c.execute(text("PRAGMA journal_mode")).scalar() == "wal"
+
+
+def test_import_never_overwrites_a_verdict_saved_while_it_runs(env, monkeypatch) -> None:
+    """A reviewer approves g1/0 after the importer read the items but before it updates
+    g1/0: the import must leave the decided item alone (conditional UPDATE)."""
+    from finevla_pipeline.review import importer
+
+    store = env.store()
+    import_drafts(store, env.root, "g1")
+    it0 = _item(store, "g1/0")
+    drafts = pl.read_parquet(env.root.drafts("g1")).with_columns(
+        pl.lit(json.dumps({"Step1": "A newer draft."})).alias("steps_json"))
+    write_parquet(drafts, env.root.drafts("g1"))
+    real = importer._item_fields
+    raced = []
+
+    def fields_then_decide(source, eid, *a, **k):
+        out = real(source, eid, *a, **k)
+        if eid == "g1/0" and not raced:  # the reviewer's save lands now, in its own session
+            raced.append(store.decide(it0.id, "alice", "approve", base_version=it0.version,
+                                      steps=None, verdicts=ALL_PASS).ok)
+        return out
+
+    monkeypatch.setattr(importer, "_item_fields", fields_then_decide)
+    rep = import_drafts(store, env.root, "g1")
+    assert raced == [True]
+    assert (rep.kept_verdict, rep.updated) == (1, 2)
+    after = _item(store, "g1/0")
+    assert after.status == "approved" and after.version == it0.version + 1
+    assert after.draft_steps == it0.draft_steps  # the approved draft, not the newer one
+    assert after.final_steps == it0.draft_steps
+    assert _item(store, "g1/1").draft_steps == {"Step1": "A newer draft."}
