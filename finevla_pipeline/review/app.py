@@ -9,6 +9,7 @@ is a 404 before any file or row is read. Videos are served by ``(item id, camera
 from __future__ import annotations
 
 import datetime as dt
+import html
 import json
 import secrets
 from pathlib import Path
@@ -28,6 +29,9 @@ TEMPLATES = Path(__file__).resolve().parent / "templates"
 SESSION_COOKIE = "finevla_session"
 LOGIN_COOKIE = "finevla_login"
 STATUSES = ("pending", "approved", "rejected")
+# the login page shows only these fixed messages (``/login?error=<code>``), never the query text
+LOGIN_ERRORS = {"credentials": "Wrong name or password (or too many failed attempts: wait "
+                               "15 minutes)."}
 
 
 class NotAuthenticated(Exception):
@@ -78,7 +82,7 @@ def create_app(store: ReviewStore, *, cookie_secure: bool = False) -> FastAPI:
     async def _http(request: Request, exc: StarletteHTTPException) -> Response:
         if request.url.path.startswith("/api/") or exc.status_code == 404:
             return JSONResponse({"detail": exc.detail}, status_code=exc.status_code)
-        return HTMLResponse(f"<h1>{exc.status_code}</h1><p>{exc.detail}</p>",
+        return HTMLResponse(f"<h1>{exc.status_code}</h1><p>{html.escape(str(exc.detail))}</p>",
                             status_code=exc.status_code)
 
     @app.middleware("http")
@@ -144,7 +148,7 @@ def create_app(store: ReviewStore, *, cookie_secure: bool = False) -> FastAPI:
     def login_page(request: Request, error: str = "") -> Response:
         nonce, token = login_csrf.issue()
         resp = templates.TemplateResponse(request, "login.html", {
-            "csrf": token, "error": error[:200], "nonce": request.state.nonce})
+            "csrf": token, "error": LOGIN_ERRORS.get(error, ""), "nonce": request.state.nonce})
         resp.set_cookie(LOGIN_COOKIE, nonce, httponly=True, samesite="strict",
                         secure=cookie_secure, max_age=3600)
         return resp
@@ -156,7 +160,7 @@ def create_app(store: ReviewStore, *, cookie_secure: bool = False) -> FastAPI:
             raise HTTPException(403, "missing or wrong CSRF token")
         res = security.login(store, _s(form.get("name"))[:64], _s(form.get("password")))
         if res is None:
-            return RedirectResponse("/login?error=wrong+name+or+password", status_code=303)
+            return RedirectResponse("/login?error=credentials", status_code=303)
         sid, _p = res
         resp = RedirectResponse("/", status_code=303)
         resp.set_cookie(SESSION_COOKIE, sid, httponly=True, samesite="strict",

@@ -27,7 +27,8 @@ def _parser() -> argparse.ArgumentParser:
     a = sub.add_parser("add-reviewer", help="create a reviewer account (argon2-hashed password)")
     a.add_argument("name")
     a.add_argument("--token", action="store_true", help="also issue an API bearer token")
-    a.add_argument("--reset", action="store_true", help="reset an existing account's password")
+    a.add_argument("--reset", action="store_true", help="reset an existing account's password; revokes its sessions and "
+                   "API token (add --token for a new one)")
     a.add_argument("--password-stdin", action="store_true", help="read the password from stdin")
     s = sub.add_parser("serve", help="run the review web app")
     s.add_argument("--host", default="127.0.0.1")
@@ -103,12 +104,13 @@ def _run(args: argparse.Namespace, cfg, store, service) -> int:
     if args.cmd == "export":
         from pathlib import Path
 
-        from finevla_pipeline.review.export import export_fg
+        from finevla_pipeline.review.export import export_fg_atomic
 
         src = cfg.source(args.source)
         out = Path(args.out) if args.out else service.export_dir(cfg, src.name) / "lerobot"
-        counts = export_fg(service.dataset_dir(cfg, src), service.build_verified(store, cfg, src),
-                           out, repo_id=f"finevla/{src.name}_fg")
+        counts = export_fg_atomic(service.dataset_dir(cfg, src),
+                                  service.build_verified(store, cfg, src), out,
+                                  repo_id=f"finevla/{src.name}_fg")
         print(f"wrote {out}: {counts}")
         return 0
     raise AssertionError(args.cmd)

@@ -15,10 +15,13 @@ The copy loads with ``LeRobotDataset(repo_id, root=...)`` and trains with ``lero
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
 import polars as pl
+
+from finevla_pipeline.storage import atomic_dir
 
 FG_FEATURES = ("fg_instruction", "fg_steps_json", "fg_provenance")
 _STRING = {"dtype": "string", "shape": (1,), "names": None}
@@ -71,3 +74,16 @@ def export_fg(dataset_dir: Path, verified: pl.DataFrame, out_dir: Path,
     return {"episodes": int(src.meta.total_episodes), "labelled_episodes": len(labelled),
             "frames": len(ep_of_frame),
             "labelled_frames": int(np.isin(ep_of_frame, labelled).sum())}
+
+
+def export_fg_atomic(dataset_dir: Path, verified: pl.DataFrame, out_dir: Path,
+                     repo_id: str) -> dict[str, int]:
+    """:func:`export_fg` into a temporary sibling of ``out_dir``, swapped in on success: a
+    failed export leaves the previous one intact, and an existing ``out_dir`` is replaced."""
+    with atomic_dir(out_dir) as tmp:
+        work = tmp / "dataset"
+        counts = export_fg(dataset_dir, verified, work, repo_id)
+        for entry in work.iterdir():
+            os.replace(entry, tmp / entry.name)
+        work.rmdir()
+    return counts

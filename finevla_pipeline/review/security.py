@@ -21,13 +21,17 @@ from dataclasses import dataclass
 from argon2 import PasswordHasher
 from argon2.exceptions import InvalidHashError, VerificationError
 from itsdangerous import BadSignature, URLSafeTimedSerializer
-from sqlalchemy import delete, select
+from sqlalchemy import delete, func, select
 
-from finevla_pipeline.review.store import Reviewer, ReviewStore, WebSession, utcnow
+from finevla_pipeline.review.store import AuditLog, Reviewer, ReviewStore, WebSession, utcnow
 
 _hasher = PasswordHasher()
 NAME_RE = r"^[A-Za-z0-9_.-]{2,64}$"
 SESSION_HOURS = 12.0
+# brute-force brake: after this many failed logins for one name within the window, further
+# attempts for that name are refused without checking the password until the window passes
+MAX_FAILED_LOGINS = 10
+FAILED_LOGIN_WINDOW = dt.timedelta(minutes=15)
 
 
 def sha256(text: str) -> str:
@@ -54,7 +58,11 @@ class Principal:
 
 def add_reviewer(store: ReviewStore, name: str, password: str, *, with_token: bool = False,
                  is_bot: bool = False, replace: bool = False) -> str | None:
-    """Create (or with ``replace`` reset) an account; returns the bearer token if asked for."""
+    """Create (or with ``replace`` reset) an account; returns the bearer token if asked for.
+
+    A reset revokes the account's browser sessions and its old API token (``with_token``
+    issues a new one), so a reset locks out whoever held the old credentials.
+    """
     import re
 
     if not re.match(NAME_RE, name):
@@ -71,8 +79,10 @@ def add_reviewer(store: ReviewStore, name: str, password: str, *, with_token: bo
             s.add(rv)
         rv.password_hash = hash_password(password)
         rv.active = True
-        if token:
-            rv.token_hash = sha256(token)
+        if replace or token:
+            rv.token_hash = sha256(token) if token else None
+        if replace and rv.id is not None:
+            s.execute(delete(WebSession).where(WebSession.reviewer_id == rv.id))
         store.audit(s, "cli", "reset_reviewer" if replace else "add_reviewer", name=name,
                     token=bool(token))
         s.commit()
@@ -87,15 +97,29 @@ def ensure_bot(store: ReviewStore, name: str) -> None:
     add_reviewer(store, name, secrets.token_urlsafe(32), is_bot=True)
 
 
+def _recent_failures(s, name: str) -> int:
+    since = utcnow() - FAILED_LOGIN_WINDOW
+    return int(s.scalar(select(func.count()).select_from(AuditLog).where(
+        AuditLog.actor == name, AuditLog.action == "login_failed", AuditLog.at >= since)) or 0)
+
+
 def login(store: ReviewStore, name: str, password: str) -> tuple[str, Principal] | None:
-    """Check credentials; on success create a session and return (cookie value, principal)."""
+    """Check credentials; on success create a session and return (cookie value, principal).
+
+    Every attempt costs one argon2 verification (unknown, inactive and bot accounts are
+    checked against a dummy hash), so the time taken does not tell which names exist.
+    """
+    name = name[:64]
     with store.session() as s:
+        if _recent_failures(s, name) >= MAX_FAILED_LOGINS:
+            store.audit(s, name, "login_throttled")
+            s.commit()
+            return None
         rv = s.scalar(select(Reviewer).where(Reviewer.name == name))
-        ok = rv is not None and rv.active and not rv.is_bot and \
-            verify_password(rv.password_hash, password)
-        if rv is None:
-            verify_password(_DUMMY_HASH, password)  # same cost for unknown names
-        store.audit(s, name[:64], "login" if ok else "login_failed")
+        usable = rv is not None and rv.active and not rv.is_bot
+        checked = verify_password(rv.password_hash if usable and rv else _DUMMY_HASH, password)
+        ok = usable and checked
+        store.audit(s, name, "login" if ok else "login_failed")
         if not ok:
             s.commit()
             return None

@@ -36,3 +36,7 @@ def test_cli_add_reviewer_import_status_export(env, monkeypatch, capsys, tmp_pat
     out_dir = tmp_path / "fg"
     assert main(["review", "--config", cfg, "export", "g1", "--out", str(out_dir)]) == 0
     assert (out_dir / "meta" / "info.json").is_file()
+    # a re-export replaces the previous one atomically (no half-written or temporary dirs)
+    assert main(["review", "--config", cfg, "export", "g1", "--out", str(out_dir)]) == 0
+    assert (out_dir / "meta" / "info.json").is_file()
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []
