@@ -130,9 +130,10 @@ def representatives(context: dg.AssetExecutionContext, finevla: FineVLAResource
     cpath = root.clusters(src.name)
     if not cpath.is_file():
         raise FileNotFoundError(f"{cpath}: not found; materialize trajectory_clusters first")
-    members = pl.read_parquet(cpath)
-    reps = members.select(REPS_COLUMNS).sort("task_id", "cluster_index", "rank")
-    path = write_parquet(reps, root.reps(src.name))
+    with timed() as t:
+        members = pl.read_parquet(cpath)
+        reps = members.select(REPS_COLUMNS).sort("task_id", "cluster_index", "rank")
+        path = write_parquet(reps, root.reps(src.name))
     n_rep = int(reps["is_representative"].sum()) if reps.height else 0
     ratio = n_rep / reps.height if reps.height else 0.0
     context.log.info(f"{src.name}: {n_rep} representatives of {reps.height} episodes "
@@ -149,7 +150,7 @@ def representatives(context: dg.AssetExecutionContext, finevla: FineVLAResource
         "cluster_sizes": {r["cluster"]: r["cluster_size"] for r in
                           reps.unique("cluster").sort("cluster").iter_rows(named=True)}
         if reps.height else {},
-        "path": dg.MetadataValue.path(str(path)),
+        "path": dg.MetadataValue.path(str(path)), "seconds": t["seconds"],
         "preview": md_preview(reps.filter(pl.col("is_representative")).drop("task")),
     })
 

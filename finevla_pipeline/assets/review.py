@@ -48,12 +48,13 @@ def verified_annotations(context: dg.AssetExecutionContext, finevla: FineVLAReso
     src = cfg.source(context.partition_key)
     store = service.open_store(cfg)
     try:
-        df = service.build_verified(store, cfg, src)
+        with timed() as t:
+            df = service.build_verified(store, cfg, src)
+            path = write_parquet(df, finevla.root().verified(src.name))
     finally:
         store.dispose()
-    path = write_parquet(df, finevla.root().verified(src.name))
     return dg.MaterializeResult(metadata={
-        "path": str(path), "rows": df.height, "by_provenance": dg.MetadataValue.json(
+        "path": dg.MetadataValue.path(str(path)), "rows": df.height, "seconds": t["seconds"], "by_provenance": dg.MetadataValue.json(
             counts_by(df, "provenance")),
         "by_decision": dg.MetadataValue.json(counts_by(df, "decision")),
         "by_reviewer": dg.MetadataValue.json(counts_by(df, "reviewer")),
@@ -73,12 +74,17 @@ def fg_lerobot_dataset(context: dg.AssetExecutionContext, finevla: FineVLAResour
 
     cfg = finevla.config()
     src = cfg.source(context.partition_key)
-    verified = pl.read_parquet(finevla.root().verified(src.name))
+    vpath = finevla.root().verified(src.name)
+    if not vpath.is_file():
+        raise FileNotFoundError(f"{vpath}: not found; materialize verified_annotations for "
+                                f"partition {src.name!r} first")
+    verified = pl.read_parquet(vpath)
     out = service.export_dir(cfg, src.name)
-    with atomic_dir(out) as tmp:
+    with timed() as t, atomic_dir(out) as tmp:
         counts = export_fg(service.dataset_dir(cfg, src), verified, tmp / "lerobot",
                            repo_id=f"finevla/{src.name}_fg")
-    return dg.MaterializeResult(metadata={"path": str(out / "lerobot"), **counts})
+    return dg.MaterializeResult(metadata={"path": dg.MetadataValue.path(str(out / "lerobot")),
+                                          "seconds": t["seconds"], **counts})
 
 
 @dg.sensor(asset_selection=[verified_annotations], minimum_interval_seconds=30,
@@ -98,14 +104,28 @@ def review_verdicts_sensor(context: dg.SensorEvaluationContext, finevla: FineVLA
 
 def sensor_result(marks: dict[str, int], cursor: str | None,
                   known: list[str]) -> dg.SensorResult:
-    """Run requests for sources whose newest verdict id passed the cursor (pure function)."""
-    seen: dict[str, int] = json.loads(cursor) if cursor else {}
-    requests = [dg.RunRequest(partition_key=s, run_key=f"verified:{s}:{m}")
-                for s, m in sorted(marks.items()) if s in known and m > seen.get(s, 0)]
-    if not requests:
+    """Run requests for sources whose newest verdict id moved past the cursor (pure function).
+
+    The cursor advances only for the sources it requests runs for: a source that is not a
+    partition yet keeps its verdicts pending until it becomes one. A newest id *below* the
+    cursor means the review store was replaced (ids restart), so it counts as new too.
+    """
+    try:
+        seen: dict[str, int] = json.loads(cursor) if cursor else {}
+    except ValueError as err:
+        seen, why = {}, str(err)
+    else:
+        why = "" if isinstance(seen, dict) else f"expected a JSON object, got {seen!r}"
+    if why:
+        raise ValueError(f"review_verdicts_sensor: unreadable cursor {cursor!r}: {why}; "
+                         "reset the sensor's cursor in the UI")
+    new = {s: m for s, m in sorted(marks.items()) if s in known and m != seen.get(s)}
+    if not new:
         return dg.SensorResult(run_requests=[], skip_reason="no new verdicts")
-    return dg.SensorResult(run_requests=requests, cursor=json.dumps({**seen, **marks},
-                                                                    sort_keys=True))
+    requests = [dg.RunRequest(partition_key=s, run_key=f"verified:{s}:{m}")
+                for s, m in new.items()]
+    return dg.SensorResult(run_requests=requests,
+                           cursor=json.dumps({**seen, **new}, sort_keys=True))
 
 
 ASSETS = [review_queue, verified_annotations, fg_lerobot_dataset]

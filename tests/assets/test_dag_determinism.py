@@ -1,4 +1,3 @@
-# ruff: noqa: F811  -- pytest fixtures imported from ingest_helpers
 """Determinism contract (DESIGN.md "Contracts"): the same inputs and the same config give
 byte-identical outputs. The DAG from raw ingest to the annotation drafts is materialized
 twice, into two separate data roots, on one synthetic LeRobot v3.0 dataset with video, and
@@ -41,6 +40,11 @@ def _run(tmp: Path, dataset: Path) -> DataRoot:
                              instance=instance, raise_on_error=True,
                              resources={"finevla": FineVLAResource(config_path=str(cfg))})
         assert res.success
+        for asset in (*INGEST, *DEDUPE, *ANNOTATE):  # metadata on every materialization
+            name = asset.key.to_user_string()
+            meta = res.asset_materializations_for_node(name)[0].metadata
+            assert "seconds" in meta, (name, sorted(meta))
+            assert {"preview", "largest_tasks"} & set(meta), (name, sorted(meta))
     return DataRoot(tmp / "data")
 
 

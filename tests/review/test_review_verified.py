@@ -177,3 +177,20 @@ def test_propagation_uses_nearest_verified_representative():
     assert out[0]["representative_episode_id"] == "s/1"
     assert out[0]["dtw_distance"] == 0.6  # distance to s/1, not to the nearer unverified s/0
     assert out[0]["provenance"] == "propagated"
+
+
+def test_sensor_cursor_only_advances_for_requested_sources() -> None:
+    # "later" has verdicts but is not a partition yet: no run, and the cursor must not
+    # swallow its verdicts (once it is a partition, they are requested)
+    first = sensor_result({"g1": 3, "later": 7}, None, ["g1"])
+    assert [r.partition_key for r in first.run_requests] == ["g1"]
+    assert json.loads(first.cursor) == {"g1": 3}
+    after = sensor_result({"g1": 3, "later": 7}, first.cursor, ["g1", "later"])
+    assert [r.partition_key for r in after.run_requests] == ["later"]
+    assert json.loads(after.cursor) == {"g1": 3, "later": 7}
+    assert sensor_result({"g1": 3, "later": 7}, after.cursor, ["g1", "later"]).run_requests == []
+    # a replaced review store restarts its ids: a smaller newest id is new as well
+    reset = sensor_result({"g1": 1}, after.cursor, ["g1", "later"])
+    assert [r.run_key for r in reset.run_requests] == ["verified:g1:1"]
+    with pytest.raises(ValueError, match="unreadable cursor"):
+        sensor_result({"g1": 1}, "not json", ["g1"])
