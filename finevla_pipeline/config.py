@@ -77,17 +77,16 @@ class SliceSpec(_Strict):
     def _check(self) -> SliceSpec:
         if self.state is None and self.action is None:
             raise ValueError("a slice needs a state or an action reference")
-        if self.state is not None:
-            if self.state.tag not in STATE_TAGS:
-                raise ValueError(f"state.tag: unknown state tag {self.state.tag!r}; "
-                                 f"expected one of {', '.join(STATE_TAGS)}")
+        if self.state is not None and self.state.tag not in STATE_TAGS:
+            raise ValueError(f"state.tag: unknown state tag {self.state.tag!r}; "
+                             f"expected one of {', '.join(STATE_TAGS)}")
         if self.action is not None and self.action.tag not in ACTION_TAGS:
             raise ValueError(f"action.tag: unknown action tag {self.action.tag!r}; "
                              f"expected one of {', '.join(ACTION_TAGS)}")
         for role, ref in (("state", self.state), ("action", self.action)):
             if ref is None:
                 continue
-            temporal, kin = tag_parts(ref.tag)
+            _temporal, kin = tag_parts(ref.tag)
             if self.kind in ("joint", "gripper") and kin != "joint":
                 raise ValueError(f"{role}.tag: a {self.kind} slice needs a *_joint tag, "
                                  f"got {ref.tag!r}")
@@ -102,10 +101,10 @@ class SliceSpec(_Strict):
         if self.action is not None and self.state is None and not self.action.tag.startswith("abs"):
             raise ValueError(f"action.tag {self.action.tag!r} is relative to the state, "
                              "but the slice has no state reference")
-        if self.state is not None and self.action is not None:
-            if self.kind != "eef" and self.state.width != self.action.width:
-                raise ValueError(f"state width ({self.state.width}) != action width "
-                                 f"({self.action.width})")
+        if self.state is not None and self.action is not None and self.kind != "eef" \
+                and self.state.width != self.action.width:
+            raise ValueError(f"state width ({self.state.width}) != action width "
+                             f"({self.action.width})")
         if self.kind == "gripper" and self.gripper_open == self.gripper_closed:
             raise ValueError("gripper_open and gripper_closed must differ")
         return self
@@ -218,6 +217,8 @@ class Config(_Strict):
     @field_validator("sources")
     @classmethod
     def _unique(cls, v: list[SourceConfig]) -> list[SourceConfig]:
+        if not v:
+            raise ValueError("at least one source is needed (they are the DAG's partitions)")
         names = [s.name for s in v]
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:
@@ -276,10 +277,14 @@ def _format_error(err: ValidationError, where: str, raw: dict[str, Any] | None) 
 
 def load_preset(name: str, where: str = "") -> FieldMap:
     path = PRESETS_DIR / f"{name}.yaml"
-    if not name or not path.is_file():
+    # a preset is a file name in assets/presets/, never a path
+    if not name or "/" in name or "\\" in name or name.startswith(".") or not path.is_file():
         known = sorted(p.stem for p in PRESETS_DIR.glob("*.yaml"))
         raise ConfigError(f"{where}: preset: unknown preset {name!r}; known: {known}")
-    raw = yaml.safe_load(path.read_text())
+    try:
+        raw = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as err:
+        raise ConfigError(f"{path} (preset {name!r}): not valid YAML: {err}") from None
     try:
         return FieldMap.model_validate(raw)
     except ValidationError as err:

@@ -9,9 +9,9 @@ import yaml
 
 from finevla_pipeline.config import (
     ACTION_TAGS,
+    PRESETS_DIR,
     STATE_TAGS,
     ConfigError,
-    PRESETS_DIR,
     load_config,
     load_preset,
 )
@@ -92,3 +92,29 @@ def test_relative_paths_resolve_against_config_file(tmp_path):
     cfg = load_config(p)
     assert cfg.root == (tmp_path / "out").resolve()
     assert cfg.source_path(cfg.source("g1")) == (tmp_path / "ds").resolve()
+
+
+def test_no_sources_is_an_error(tmp_path):
+    with pytest.raises(ConfigError, match=r"finevla.yaml: sources: at least one source"):
+        load_config(_write(tmp_path, {"data_root": "d", "sources": []}))
+
+
+def test_preset_is_a_name_not_a_path(tmp_path):
+    evil = tmp_path / "evil.yaml"
+    evil.write_text("slices: []\n")
+    rel = "../" * 12 + str(evil.with_suffix("")).lstrip("/")
+    with pytest.raises(ConfigError, match=r"source 'g1': preset: unknown preset"):
+        load_config(_write(tmp_path, {"sources": [_g1_source(preset=rel)]}))
+
+
+def test_broken_config_fails_when_the_code_location_loads(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    bad = _write(tmp_path, {"sources": [_g1_source(preset="nope")]})
+    res = subprocess.run([sys.executable, "-c", "import finevla_pipeline.definitions"],
+                         env={**os.environ, "FINEVLA_CONFIG": str(bad)},
+                         capture_output=True, text=True, timeout=300, check=False)
+    assert res.returncode != 0
+    assert f"{bad}: source 'g1': preset: unknown preset 'nope'" in res.stderr
