@@ -20,7 +20,7 @@ UPSTREAM = [dg.AssetKey("representatives")]
           description="Fine-grained step drafts for the representatives: drafts/<source>.parquet.")
 def annotation_drafts(context: dg.AssetExecutionContext, finevla: FineVLAResource
                       ) -> dg.MaterializeResult:
-    from finevla_pipeline.annotate.pipeline import build_drafts  # noqa: PLC0415
+    from finevla_pipeline.annotate.pipeline import build_drafts
 
     cfg, root = finevla.config(), finevla.root()
     src = cfg.source(context.partition_key)

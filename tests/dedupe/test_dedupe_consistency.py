@@ -108,5 +108,5 @@ def test_clean_source_keeps_everything_despite_tiny_mad() -> None:
     out, info = consistency_gate(frames, episodes, EEF_FIELD_MAP, Thresholds(), DTWSpec())
     assert info["rejected"] == 0 and out["kept"].all(), info
     strict = Thresholds(consistency_floor=0.0)
-    out2, info2 = consistency_gate(frames, episodes, EEF_FIELD_MAP, strict, DTWSpec())
+    _out2, info2 = consistency_gate(frames, episodes, EEF_FIELD_MAP, strict, DTWSpec())
     assert info2["threshold_source"] == "median + 5*MAD"

@@ -45,13 +45,13 @@ def test_dedupe_job_on_local_dask_cluster(tmp_path, dagster_home, monkeypatch):
     proc = subprocess.run(
         [dagster, "job", "execute", "-m", "finevla_pipeline.definitions", "-j", "dedupe_dask",
          "-c", str(run_cfg), "--tags", '{"dagster/partition": "synth"}'],
-        env=env, cwd=REPO, capture_output=True, text=True, timeout=300)
+        env=env, cwd=REPO, capture_output=True, text=True, timeout=300, check=False)
     assert proc.returncode == 0, (proc.stdout + proc.stderr)[-4000:]
     data = tmp_path / "data"
     mats = sorted((data / "dtw" / "synth").glob("*.npz"))
     assert mats, "no DTW matrix written"
     with np.load(mats[0], allow_pickle=False) as z:
-        d = z[[k for k in z.files if z[k].ndim == 2][0]]
+        d = z[next(k for k in z.files if z[k].ndim == 2)]
     assert d.shape == (6, 6) and np.allclose(d, d.T) and np.all(np.diag(d) == 0)
     reps = pl.read_parquet(data / "reps" / "synth.parquet")
     assert reps.filter(pl.col("is_representative")).height >= 1

@@ -45,7 +45,7 @@ def test_finevla_main_on_sim(tmp_path, dagster_home):
     proc = subprocess.run(
         [dagster, "job", "execute", "-m", "finevla_pipeline.definitions", "-j", "finevla_main",
          "--tags", '{"dagster/partition": "sim"}'],
-        env=env, cwd=REPO, capture_output=True, text=True, timeout=900)
+        env=env, cwd=REPO, capture_output=True, text=True, timeout=900, check=False)
     assert proc.returncode == 0, (proc.stdout + proc.stderr)[-5000:]
     data = tmp_path / "data"
 
@@ -60,7 +60,7 @@ def test_finevla_main_on_sim(tmp_path, dagster_home):
     assert set(drafts["episode_id"]) == set(reps["episode_id"])
     assert (drafts["status"] == "ok").all()
     steps = json.loads(drafts["steps_json"][0])
-    assert list(steps)[0] == "Step1" and all(isinstance(v, str) and v for v in steps.values())
+    assert next(iter(steps)) == "Step1" and all(isinstance(v, str) and v for v in steps.values())
 
     verified = pl.read_parquet(data / "verified" / "sim.parquet")
     own = verified.filter(pl.col("provenance") == "verified")

@@ -38,7 +38,7 @@ def test_dagster_dev_starts_and_stops_on_sigterm(tmp_path, dagster_home):
         [sys.executable, str(REPO / "scripts" / "serve_ui.py"), "--host", "127.0.0.1",
          "--port", str(port)],
         env=env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),  # noqa: PLW1509
     )
     try:
         deadline = time.monotonic() + 240
