@@ -274,6 +274,16 @@ def _s(v: Any) -> str:
     return v if isinstance(v, str) else ""
 
 
+def _steps_ok(steps: Any) -> bool:
+    """``null``, a list of strings or a ``{"Step1": str, ...}`` object (a ``null`` or number
+    inside would otherwise be saved as the text "None" or "3")."""
+    if steps is None:
+        return True
+    if isinstance(steps, dict):
+        return all(isinstance(k, str) and isinstance(v, str) for k, v in steps.items())
+    return isinstance(steps, list) and all(isinstance(v, str) for v in steps)
+
+
 def _add_api(app: FastAPI, store: ReviewStore, principal: Any, check_csrf: Any, get_item: Any,
              source_filter: Any, status_filter: Any) -> None:
     @app.get("/api/me")
@@ -328,8 +338,8 @@ def _add_api(app: FastAPI, store: ReviewStore, principal: Any, check_csrf: Any, 
             body = await request.json()
         except ValueError:
             raise HTTPException(400, "expected a JSON body") from None
-        if not isinstance(body, dict) or not isinstance(body.get("version"), int) or \
-                not isinstance(body.get("steps"), (list, dict, type(None))) or \
+        if not isinstance(body, dict) or type(body.get("version")) is not int or \
+                not _steps_ok(body.get("steps")) or \
                 not isinstance(body.get("verdicts") or {}, dict):
             raise HTTPException(400, "expected {action, version: int, steps: list|null, "
                                      "verdicts: {dimension: pass|fail|na}, note}")

@@ -68,3 +68,18 @@ def test_login_page_shows_fixed_messages_only(server) -> None:
     assert "Wrong name or password" in shown.text
     login(server.url, "alice", "alice-password")  # one failure does not lock alice out
 
+
+
+def test_api_decision_body_is_typed(server) -> None:
+    from test_review_api import ALL_PASS, item_id
+
+    c, csrf = login(server.url, "alice", "alice-password")
+    i0 = item_id(c, "g1/0")
+    h = {"X-CSRF-Token": csrf}
+    for bad in ({"version": True, "steps": None},  # a bool is not a version
+                {"version": 1, "steps": [None, "Grasp it."]},  # would be saved as "None"
+                {"version": 1, "steps": {"Step1": 3}}):
+        r = c.post(f"/api/items/{i0}/decision", headers=h,
+                   json={"action": "correct", "verdicts": ALL_PASS, **bad})
+        assert r.status_code == 400, (bad, r.status_code, r.text)
+    assert c.get(f"/api/items/{i0}").json()["status"] == "pending"
