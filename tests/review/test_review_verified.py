@@ -1,4 +1,5 @@
-"""verified_annotations (asset + propagation), the verdict sensor, the FG export, the oracle."""
+"""verified_annotations (asset + propagation), the verdict sensor, the FG export (the sim oracle:
+test_review_oracle.py)."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from finevla_pipeline.assets.review import (
     sensor_result,
     verified_annotations,
 )
-from finevla_pipeline.review import oracle, service
+from finevla_pipeline.review import service
 from finevla_pipeline.review.dimensions import DIMENSION_KEYS
 from finevla_pipeline.review.importer import import_drafts
 
@@ -110,49 +111,6 @@ def test_export_is_a_loadable_lerobot_dataset(env, tmp_path) -> None:
     assert ep2["episode_index"] == 2 and ep2["fg_provenance"] == "propagated"
     ep3 = ds[3 * 20]
     assert ep3["fg_instruction"] == "" and ep3["fg_provenance"] == ""
-
-
-def test_sim_oracle_approves_or_corrects_from_ground_truth(env) -> None:
-    sim_dir = env.root.raw_dataset_dir("sim")
-    # the layout of finevla_policy.sim.recording.ground_truth_row (structured step records)
-    records = json.dumps([{"name": "grasp", "arm": "main", "start": 0, "end": 8, "facts": {}},
-                          {"name": "place", "arm": "main", "start": 8, "end": 20, "facts": {}}])
-    pl.DataFrame({"episode_id": [f"sim/{i}" for i in range(4)], "episode_index": [0, 1, 2, 3],
-                  "variant": ["red"] * 4, "steps": [records] * 4,
-                  "fg_instruction": ["Pick up the red cube and place it in the green zone."] * 4}
-                 ).write_parquet(sim_dir / oracle.GROUND_TRUTH_FILE)
-    store = env.store()
-    report = service.import_source(store, env.cfg, env.cfg.source("sim"))
-    assert report["inserted"] == 3
-    assert report["oracle"]["approved"] == 1 and report["oracle"]["corrected"] == 2
-    items = _by_episode(store, "sim")
-    assert items["sim/0"].decision == "approved" and items["sim/0"].reviewer == oracle.ORACLE
-    wrong = items["sim/1"]  # drafted the blue cube
-    assert wrong.decision == "corrected"
-    assert wrong.verdicts["object_identity"] == "fail"
-    assert wrong.verdicts["hallucinated_events"] == "fail"
-    assert wrong.final_steps == {"Step1": "Pick up the red cube.",
-                                 "Step2": "Place it in the green zone."}
-    # the real source is never touched, and the oracle refuses it outright
-    import_drafts(store, env.root, "g1")
-    with pytest.raises(oracle.OracleError, match="simulated"):
-        oracle.review_source(store, "g1", "lerobot", env.dataset_dir)
-    assert service.import_source(store, env.cfg, env.cfg.source("g1")).get("oracle") is None
-    assert {it.status for it in store.queue(source="g1", status=None)} == {"pending"}
-    assert all(it.reviewer != oracle.ORACLE for it in store.queue(source="g1", status=None))
-
-
-def test_oracle_checks_each_dimension() -> None:
-    v = oracle.check_draft("Grasp the bar, lift it, turn it 90 degrees clockwise, release it.",
-                           "Grasp the bar, lift it, turn it 90 degrees counter-clockwise, put it"
-                           " down and release it.")
-    assert v["motion_direction"] == "fail" and v["object_identity"] == "pass"
-    v = oracle.check_draft("Use the right arm to put the cube in the left zone.",
-                           "Use the left arm to put the cube in the left zone.")
-    assert v["actor_identity"] == "fail" and v["hallucinated_events"] == "fail"
-    v = oracle.check_draft("Lift the block, then grasp it from above.",
-                           "Approach the block from above, grasp its top and lift it.")
-    assert v["temporal_order"] == "fail" and v["contact_region"] == "fail"
 
 
 def test_propagation_uses_nearest_verified_representative():
