@@ -12,7 +12,7 @@ sources:
       seed: 0
       cameras: [base_camera]
       image_size: 128
-      tasks: [FineVLA-Color-v1, FineVLA-Approach-v1, FineVLA-Rotate-v1, FineVLA-Stack-v1]
+      tasks: [FineVLA-Color-v1, FineVLA-Approach-v1, FineVLA-Rotate-v1, FineVLA-Stack-v1, FineVLA-Pose-v1]
 
   # The two-arm task of the suite (a source has one field map, so it is its own source).
   - name: sim_bimanual

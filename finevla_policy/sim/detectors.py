@@ -117,6 +117,26 @@ def rotation_angle_deg(log: SimLog, obj: str) -> float:
     return float(math.degrees(yaw[-1] - yaw[0]))
 
 
+def long_axis_tilt_deg(q_xyzw: np.ndarray) -> float:
+    """Angle (deg) between an object's long (body x) axis and the vertical: 0 = upright."""
+    ax = Rotation.from_quat(q_xyzw).apply([1.0, 0.0, 0.0])
+    return float(math.degrees(math.acos(min(1.0, abs(float(ax[2]))))))
+
+
+def classify_pose(q_xyzw: np.ndarray, tol_deg: float = 15.0) -> str:
+    """``upright`` (long axis within ``tol_deg`` of vertical), ``lying`` (within ``tol_deg``
+    of horizontal) or ``tilted``."""
+    tilt = long_axis_tilt_deg(q_xyzw)
+    if tilt <= tol_deg:
+        return "upright"
+    return "lying" if tilt >= 90.0 - tol_deg else "tilted"
+
+
+def final_pose(log: SimLog, obj: str) -> str:
+    """The pose class of ``obj`` in the last frame (see :func:`classify_pose`)."""
+    return classify_pose(log.obj[-1, log.obj_index(obj), 3:])
+
+
 def in_zone(log: SimLog, obj: str, zone: str, radius: float = 0.055, t: int = -1) -> bool:
     p = log.obj[t, log.obj_index(obj)]
     return bool(np.linalg.norm(p[:2] - log.zones[zone]) < radius and p[2] < CUBE * 1.6)
@@ -198,9 +218,21 @@ def _sg_approach(params, log):
             ("lifted block", lifted_object(log) == "block", False)]
 
 
+def _sg_pose(params, log):
+    want = params["pose"]
+    j = log.obj_index("bar")
+    rest_z = 0.05 if want == "upright" else CUBE
+    p = log.obj[-1, j]
+    return [("grasped bar", bool(log.grasp[:, :, j].any()), False),
+            ("lifted bar", lifted_object(log) == "bar", False),
+            ("bar in zone", bool(np.linalg.norm(p[:2] - log.zones["zone"]) < 0.055), False),
+            (f"bar {want}", final_pose(log, "bar") == want and abs(p[2] - rest_z) < 0.008, True),
+            ("released", released(log, "bar"), False)]
+
+
 _SUBGOALS = {"FineVLA-Color-v1": _sg_color, "FineVLA-Arm-v1": _sg_arm,
              "FineVLA-Stack-v1": _sg_stack, "FineVLA-Rotate-v1": _sg_rotate,
-             "FineVLA-Approach-v1": _sg_approach}
+             "FineVLA-Approach-v1": _sg_approach, "FineVLA-Pose-v1": _sg_pose}
 
 
 def detect_factors(task_id: str, log: SimLog) -> dict:
@@ -211,6 +243,8 @@ def detect_factors(task_id: str, log: SimLog) -> dict:
         out["approach_direction"] = approach_direction(log, "block")
     if task_id == "FineVLA-Rotate-v1":
         out["rotation_angle_deg"] = rotation_angle_deg(log, "bar")
+    if task_id == "FineVLA-Pose-v1":
+        out["final_pose"] = final_pose(log, "bar")
     out["grasp_attempts"] = grasp_attempts(log)
     return out
 

@@ -385,6 +385,43 @@ class StackEnv(ColorEnv):
 
 
 @_register
+class PoseEnv(FineVLAEnv):
+    """The Rotate task's bar lying across the table (long axis along y), a zone to the right.
+
+    Standing it up turns the hand to point along -y (the Approach task's side-grasp pose,
+    which the Panda reaches low over the table); the bar's red tip starts at +y or -y
+    (random), so the standing bar has its red tip down or up.
+    """
+
+    task = get_task("FineVLA-Pose-v1")
+    object_names = ("bar",)
+    zone_names = ("zone",)
+
+    def _build_objects(self):
+        return {"bar": _build_bar(self.scene, "bar")}
+
+    def _layout(self, rng):
+        tip = np.pi / 2 if rng.uniform() < 0.5 else -np.pi / 2
+        return {"bar": (0.06 + rng.uniform(-0.025, 0.025), 0.08 + rng.uniform(-0.025, 0.025),
+                        CUBE, tip + rng.uniform(-0.3, 0.3)),
+                "zone": (-0.04 + rng.uniform(-0.02, 0.02), -0.05 + rng.uniform(-0.02, 0.02),
+                         0.0005, 0.0)}
+
+    def bar_pose(self) -> str:
+        from finevla_policy.sim.detectors import classify_pose
+
+        return classify_pose(self.object_pose("bar")[3:])
+
+    def _success(self):
+        p = self.object_pose("bar")
+        want = self.variant.params["pose"]
+        rest_z = 0.05 if want == "upright" else CUBE
+        return bool(np.linalg.norm(p[:2] - self.zone_xy("zone")) < ZONE_R
+                    and abs(p[2] - rest_z) < 0.008 and self.bar_pose() == want
+                    and self.released("bar"))
+
+
+@_register
 class ArmEnv(FineVLAEnv):
     """Two Pandas side by side (bases at y = +-0.26 facing +x): "left" is +y."""
 
@@ -439,7 +476,8 @@ class ArmEnv(FineVLAEnv):
         return bool(used and self.in_zone("cube", p["zone"]) and self.released("cube"))
 
 
-ENV_CLASSES = {c.task.env_id: c for c in (ColorEnv, ApproachEnv, RotateEnv, StackEnv, ArmEnv)}
+ENV_CLASSES = {c.task.env_id: c for c in (ColorEnv, ApproachEnv, RotateEnv, StackEnv, PoseEnv,
+                                                 ArmEnv)}
 
 
 def make_env(task: str, variant: str | None = None, seed: int | None = None, *,

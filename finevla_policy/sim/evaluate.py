@@ -22,6 +22,8 @@ def agreement(labels: dict[str, Any], detected: dict[str, Any]) -> dict[str, boo
            "grasp_attempts": detected.get("grasp_attempts") == labels["grasp_attempts"]}
     if "approach_direction" in labels:
         out["approach_direction"] = detected.get("approach_direction") == labels["approach_direction"]
+    if "final_pose" in labels:
+        out["final_pose"] = detected.get("final_pose") == labels["final_pose"]
     if "rotation_angle_deg" in labels:
         got = detected.get("rotation_angle_deg")
         out["rotation_angle_deg"] = got is not None and abs(got - labels["rotation_angle_deg"]) < 25

@@ -36,9 +36,10 @@ OBJECTS: dict[str, dict[str, str]] = {
 PRIMITIVES = {"approach": "reach", "descend": "descend to grasp", "grasp": "close gripper",
               "retry": "open gripper and back off", "lift": "lift", "transport": "carry",
               "lower": "lower", "release": "open gripper", "retreat": "retreat upward",
-              "rotate": "rotate about the vertical", "hold": "hold"}
+              "rotate": "rotate about the vertical", "hold": "hold",
+              "tilt": "tilt the held object upright"}
 GRIPPER_STATE = {"grasp": "closing", "release": "opening", "retry": "opening"}
-HOLDING_STEPS = {"lift", "transport", "lower", "rotate", "hold"}
+HOLDING_STEPS = {"lift", "transport", "lower", "rotate", "hold", "tilt"}
 
 
 def target_of(demo: Demo) -> str:
@@ -75,18 +76,58 @@ def _where(demo: Demo, obj: str, t: int) -> dict[str, Any]:
     held = bool(demo.log.grasp[t, :, j].any()) if demo.log is not None else False
     zones = demo.scene.get("zones", {})
     relation = "on the table"
+    # centre height of the object resting on the table (the Pose task's bar may stand up)
+    rest = 0.05 if demo.task.env_id == "FineVLA-Pose-v1" and _standing(p[3:]) else 0.02
     for z, xy in zones.items():
-        if np.linalg.norm(p[:2] - np.asarray(xy)) < 0.055 and p[2] < 0.032:
+        if np.linalg.norm(p[:2] - np.asarray(xy)) < 0.055 and p[2] < rest + 0.012:
             relation = f"inside the {z.replace('_', ' ')}" if z != "zone" else "inside the green zone"
     for k, other in enumerate(demo.object_names):
         if other != obj:
             q = demo.objects[t, k]
             if np.linalg.norm(p[:2] - q[:2]) < 0.02 and p[2] - q[2] > 0.03:
                 relation = f"on top of the {other.replace('_', ' ')}"
+    pose = f"yaw {_yaw_deg(p[3:]):.0f} deg"
+    if demo.task.env_id == "FineVLA-Pose-v1":  # the pose factor: standing or lying, tip side
+        pose = _bar_pose_words(p[3:])
     return {"location_m": [round(float(v), 3) for v in p[:3]],
-            "pose": f"yaw {_yaw_deg(p[3:]):.0f} deg",
+            "pose": pose,
             "attachment": "held in the gripper" if held else "free",
-            "relation": "lifted in the air" if held and p[2] > 0.05 else relation}
+            "relation": "lifted in the air" if held and p[2] > rest + 0.03 else relation}
+
+
+def _closing_heading_deg(q: np.ndarray) -> float:
+    """Heading (deg, about the vertical) of the TCP's y axis, the fingers' closing axis."""
+    from scipy.spatial.transform import Rotation
+
+    y = Rotation.from_quat(q).apply([0.0, 1.0, 0.0])
+    return math.degrees(math.atan2(y[1], y[0]))
+
+
+def _rotation_deg(q0: np.ndarray, q1: np.ndarray) -> float:
+    from scipy.spatial.transform import Rotation
+
+    return math.degrees((Rotation.from_quat(q1) * Rotation.from_quat(q0).inv()).magnitude())
+
+
+def _standing(q: np.ndarray) -> bool:
+    from finevla_policy.sim.detectors import classify_pose
+
+    return classify_pose(q) == "upright"
+
+
+def _bar_pose_words(q: np.ndarray) -> str:
+    """The bar's pose in words: standing upright (red tip up/down), lying flat, or tilted."""
+    from scipy.spatial.transform import Rotation
+
+    from finevla_policy.sim.detectors import classify_pose, long_axis_tilt_deg
+
+    kind = classify_pose(q)
+    tip = Rotation.from_quat(q).apply([1.0, 0.0, 0.0])  # the red tip is at the bar's +x end
+    if kind == "upright":
+        return "standing upright, red tip " + ("up" if tip[2] > 0 else "down")
+    if kind == "lying":
+        return f"lying flat, yaw {_yaw_deg(q):.0f} deg"
+    return f"tilted {90 - long_axis_tilt_deg(q):.0f} deg from the table"
 
 
 def _spatial_reference(demo: Demo, obj: str) -> str:
@@ -113,6 +154,9 @@ def _step_facts(demo: Demo, i: int) -> dict[str, Any]:
     tcp0, tcp1 = demo.tcp[t0, a], demo.tcp[t1, a]
     disp = tcp1[:3] - tcp0[:3]
     dyaw = (_yaw_deg(tcp1[3:]) - _yaw_deg(tcp0[3:]) + 180) % 360 - 180
+    pose_task = demo.task.env_id == "FineVLA-Pose-v1"
+    if pose_task:  # the hand may point sideways: yaw of the closing axis, which stays level
+        dyaw = (_closing_heading_deg(tcp1[3:]) - _closing_heading_deg(tcp0[3:]) + 180) % 360 - 180
     side = m.info.get("side")
     approach = "from the left side" if side == "left" else "from above"
     others = {}
@@ -133,7 +177,8 @@ def _step_facts(demo: Demo, i: int) -> dict[str, Any]:
         "final_configuration": _where(demo, obj, min(m.end, demo.length - 1)),
         "contact_approach": {
             "approach_direction": approach if m.name in ("approach", "descend", "grasp") else "n/a",
-            "contact_region": ("side faces, middle height" if side == "left" else "side faces, near the top")
+            "contact_region": ("side faces, middle height" if side == "left" else
+                               "side faces, middle of the bar" if pose_task else "side faces, near the top")
             if m.name in ("grasp", *HOLDING_STEPS) else "none",
             "grasp_type": "parallel pinch" if m.name in ("grasp", *HOLDING_STEPS) else "none",
             "modality": "grasp" if m.name in ("grasp", *HOLDING_STEPS) else "free motion"},
@@ -142,7 +187,11 @@ def _step_facts(demo: Demo, i: int) -> dict[str, Any]:
             "path_shape": m.info.get("path", "arc" if m.name == "approach" and demo.strategy.path == "arc" else "straight"),
             "extent_m": round(float(np.linalg.norm(disp)), 3),
             "rotation_direction": "none" if abs(dyaw) < 10 else ("counter-clockwise" if dyaw > 0 else "clockwise"),
-            "rotation_angle_deg": round(float(dyaw), 1)},
+            "rotation_angle_deg": round(float(dyaw), 1),
+            **({"rotation_direction": "tilt about the horizontal closing axis (hand from "
+                                      "pointing down to pointing right)",
+                "rotation_angle_deg": round(_rotation_deg(tcp0[3:], tcp1[3:]), 1)}
+               if m.name == "tilt" else {})},
         "object_interaction": {"non_target_objects": others or {"none": "no other objects"}},
         "failure_recovery": {"failure_type": m.info.get("failure", "none"),
                              "retry": m.name == "retry" or m.info.get("attempt", 1) > 1,
@@ -170,4 +219,6 @@ def episode_labels(demo: Demo) -> dict[str, Any]:
         labels["rotation_angle_deg"] = float(p["angle_deg"])
     if "zone" in p:
         labels["zone"] = p["zone"]
+    if "pose" in p:
+        labels["final_pose"] = p["pose"]
     return labels

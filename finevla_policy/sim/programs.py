@@ -25,6 +25,7 @@ CUBE = 0.02
 GRASP_DZ = 0.003  # TCP a little above the object's centre for top grasps
 MAX_ATTEMPTS = 3
 BLOCK_HALF_Z = 0.05  # the Approach task's block: 4 x 4 x 10 cm
+POSE_HALF_LENGTH = 0.05  # the bar's half length: its centre height when standing upright
 
 
 def _attempt_top_grasp(ex: Executor, st: Strategy, obj: str, *, symmetry: float,
@@ -140,6 +141,52 @@ def run_rotate(ex: Executor, st: Strategy, params: dict) -> None:
     release_and_retreat(ex, st)
 
 
+def run_pose(ex: Executor, st: Strategy, params: dict) -> None:
+    """Pick the bar from above, carry it to the zone, stand it up on an end or lay it flat.
+
+    Standing it up turns the hand 90 deg about the fingers' closing axis after the lift, so
+    the TCP points along -y (horizontal) and the bar's long axis is vertical; the bar is then
+    lowered until its lower end is just above the table, released, and the hand backs off
+    along its own axis before rising.
+    """
+    u, arm = ex.u, st.arm
+    upright = params["pose"] == "upright"
+    if not pick(ex, st, "bar", symmetry=math.pi, miss_extra=0.04):
+        return
+    cur = ex.target[arm][:3].copy()
+    ex.begin("lift", arm)
+    lift_z = st.carry_height if st.path == "lift_move_lower" else cur[2] + 0.08
+    ex.move(arm, [cur[0], cur[1], max(lift_z, cur[2] + 0.08)], speed=0.6 * st.speed)
+    if upright:
+        ex.begin("tilt", arm, pose="upright")
+        rot = Rotation.from_quat(ex.target[arm][3:])
+        # about the fingers' closing axis, the way that leaves the hand pointing along -y
+        sign = -1.0 if rot.apply([1.0, 0.0, 0.0])[1] > 0 else 1.0
+        q = (rot * Rotation.from_euler("y", sign * math.pi / 2)).as_quat()
+        ex.move(arm, ex.target[arm][:3], q, speed=st.speed, ang_speed=1.0 + 0.6 * st.speed / 0.3)
+    off = ex.target[arm][:3] - u.object_pose("bar")[:3]  # TCP - bar centre, after the tilt
+    zone = u.zone_xy("zone")
+    rest_z = POSE_HALF_LENGTH if upright else CUBE
+    goal = np.array([zone[0] + off[0], zone[1] + off[1], rest_z + 0.004 + off[2]])
+    above = goal + np.array([0, 0, max(0.05, st.carry_height - goal[2])])
+    ex.begin("transport", arm, path={"lift_move_lower": "lift, move level, lower",
+                                     "arc": "arc", "diagonal": "diagonal"}[st.path])
+    if st.path == "arc":
+        ex.move(arm, above, speed=st.speed, shape="arc", peak=st.carry_height + 0.05)
+    else:
+        ex.move(arm, above, speed=st.speed)
+    ex.begin("lower", arm)
+    ex.move(arm, goal, speed=0.45 * st.speed)
+    ex.begin("release", arm)
+    ex.set_grip(arm, False, st.grip_steps)
+    ex.begin("retreat", arm)
+    if upright:  # back off along the hand's axis first: the fingers straddle the bar
+        back = Rotation.from_quat(ex.target[arm][3:]).apply([0.0, 0.0, -0.06])
+        ex.move(arm, ex.target[arm][:3] + back, speed=0.6 * st.speed)
+    ex.move(arm, ex.target[arm][:3] + np.array([0, 0, 0.08]), speed=st.speed)
+    ex.hold(2)
+
+
 def run_approach(ex: Executor, st: Strategy, params: dict) -> None:
     if params["approach"] == "top":
         if pick(ex, st, "block", grasp_z=2 * BLOCK_HALF_Z - 0.015):
@@ -194,6 +241,6 @@ def _lift_and_hold(ex: Executor, st: Strategy) -> None:
 
 PROGRAMS = {"FineVLA-Color-v1": run_color, "FineVLA-Stack-v1": run_stack,
             "FineVLA-Arm-v1": run_arm, "FineVLA-Rotate-v1": run_rotate,
-            "FineVLA-Approach-v1": run_approach}
+            "FineVLA-Approach-v1": run_approach, "FineVLA-Pose-v1": run_pose}
 
 __all__ = ["DOWN", "PROGRAMS"]

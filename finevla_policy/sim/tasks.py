@@ -21,7 +21,7 @@ CONTROL_FREQ = 10  # Hz: control rate of every env and the recorded fps
 @dataclass(frozen=True)
 class Variant:
     name: str
-    factor: str  # the one factor this variant pins: colour | approach | rotation | arm | target
+    factor: str  # the one factor this variant pins: colour | approach | rotation | arm | pose
     fg_instruction: str
     params: dict[str, Any] = field(default_factory=dict)
     ood: bool = False  # an out-of-distribution actor-target combination (evaluation only)
@@ -102,6 +102,21 @@ TASKS: tuple[TaskSpec, ...] = (
                     {"target": "red_cube", "base": "blue_cube"}),
             Variant("blue_on_red", "colour", "Pick up the blue cube and stack it on the red cube.",
                     {"target": "blue_cube", "base": "red_cube"}),
+        ),
+    ),
+    TaskSpec(
+        env_id="FineVLA-Pose-v1", name="pose", max_episode_steps=260,
+        raw_instruction="Put the bar in the green zone.",
+        description="A bar with a red tip lying on the table; carry it into the green zone and "
+                    "either stand it up on one end or lay it down flat.",
+        variants=(
+            Variant("upright", "pose",
+                    "Pick up the bar, stand it upright on its end in the green zone and "
+                    "release it.",
+                    {"pose": "upright"}),
+            Variant("lying", "pose",
+                    "Pick up the bar, lay it down flat in the green zone and release it.",
+                    {"pose": "lying"}),
         ),
     ),
     TaskSpec(

@@ -61,3 +61,36 @@ def test_missed_grasp_is_retried_and_counted():
     assert episode_labels(demo)["grasp_attempts"] == 2
     retry = step_records(demo)[names.index("retry")]["facts"]["failure_recovery"]
     assert retry["failure_type"] == "missed grasp" and retry["retry"]
+
+
+def test_pose_variants_end_in_different_poses_in_one_scene():
+    from finevla_policy.sim.envs import make_env
+    from finevla_policy.sim.facts import step_records
+    from finevla_policy.sim.rollout import run_demo
+    from finevla_policy.sim.scripted import sample_strategy
+    from finevla_policy.sim.tasks import get_task
+
+    task = get_task("pose")
+    env = make_env(task.env_id)
+    try:
+        demos = {}
+        for var in task.variants:
+            st = sample_strategy(task, var, np.random.default_rng(3), retry_rate=0.0)
+            demos[var.name] = run_demo(env, var, 21, strategy=st)
+    finally:
+        env.close()
+    up, flat = demos["upright"], demos["lying"]
+    np.testing.assert_allclose(up.objects[0], flat.objects[0], atol=1e-6)  # same scene
+    assert up.success and flat.success
+    assert up.detected["final_pose"] == "upright" and flat.detected["final_pose"] == "lying"
+    assert up.objects[-1, 0, 2] == pytest.approx(0.05, abs=0.006)
+    assert flat.objects[-1, 0, 2] == pytest.approx(0.02, abs=0.006)
+    names = [s.name for s in up.steps]
+    assert "tilt" in names and "tilt" not in [s.name for s in flat.steps]
+    last_up = step_records(up)[-1]["facts"]["final_configuration"]
+    last_flat = step_records(flat)[-1]["facts"]["final_configuration"]
+    assert last_up["pose"].startswith("standing upright, red tip ")
+    assert last_flat["pose"].startswith("lying flat")
+    assert last_up["relation"] == last_flat["relation"] == "inside the green zone"
+    tilt = step_records(up)[names.index("tilt")]["facts"]["trajectory_orientation"]
+    assert tilt["rotation_angle_deg"] > 45  # the TCP lags its target at the step's last frame

@@ -74,3 +74,31 @@ def test_subgoals_are_ordered_with_partial_credit():
     wrong = D.subgoals("FineVLA-Color-v1", {"target": "blue_cube"}, log)
     assert D.partial_credit(wrong) == 0.0
     assert [g.critical for g in goals] == [True, False, False, False]  # the right cube
+
+
+def test_pose_classes_of_the_long_axis():
+    from scipy.spatial.transform import Rotation
+
+    flat = Rotation.from_euler("z", 1.2).as_quat()
+    assert D.classify_pose(flat) == "lying" and D.long_axis_tilt_deg(flat) == pytest.approx(90)
+    for sign in (1, -1):  # red tip up or down: both stand
+        up = Rotation.from_euler("ZY", [0.7, sign * np.pi / 2]).as_quat()
+        assert D.classify_pose(up) == "upright"
+    assert D.classify_pose(Rotation.from_euler("y", np.radians(45)).as_quat()) == "tilted"
+    assert D.classify_pose(Rotation.from_euler("y", np.radians(80)).as_quat()) == "upright"
+
+
+def test_pose_subgoals_mark_the_pose_critical():
+    from scipy.spatial.transform import Rotation
+
+    T = 20
+    z = np.concatenate([np.full(8, 0.02), np.full(8, 0.12), np.full(4, 0.02)])
+    log = _log(np.linspace([0, 0, 0.2], [0, 0, 0.03], T), obj_z=z, grasp_from=7, objs=("bar",))
+    log.grasp[16:] = False
+    log.zones = {"zone": np.zeros(2)}
+    log.obj[-1, 0, 3:] = Rotation.from_euler("z", 0.3).as_quat()  # lying in the zone
+    lying = D.subgoals("FineVLA-Pose-v1", {"pose": "lying"}, log)
+    assert [g.done for g in lying] == [True] * 5 and [g.critical for g in lying][3]
+    upright = D.subgoals("FineVLA-Pose-v1", {"pose": "upright"}, log)
+    assert [g.done for g in upright] == [True, True, True, False, False]
+    assert D.detect_factors("FineVLA-Pose-v1", log)["final_pose"] == "lying"

@@ -8,7 +8,8 @@ from finevla_pipeline.config import SimSpec, load_preset
 from finevla_policy.sim.tasks import TASKS, get_task, select_tasks
 
 FACTOR_WORDS = {"colour": ["red", "blue"], "approach": ["above", "side", "left", "top"],
-                "rotation": ["clockwise", "counter"], "arm": ["left", "right", "arm"]}
+                "rotation": ["clockwise", "counter"], "arm": ["left", "right", "arm"],
+                "pose": ["upright", "lying", "stand", "flat", "end"]}
 
 
 def test_ids_and_variants_are_unique():
