@@ -37,15 +37,18 @@ MOTION_STEPS = {"approach", "descend", "lift", "transport", "lower", "retreat", 
 
 
 def demo_signals(demo, fps: float) -> EpisodeSignals:
-    """Canonical signals of a recorded demo (poses xyzw; gripper 0 = open, 1 = closed)."""
+    """Canonical signals of a recorded demo (poses xyzw; gripper 0 = open, 1 = closed), with
+    the commanded TCP targets as the field map's action side would give them."""
     ts = np.arange(demo.length) / fps
     arms = {}
     for i, a in enumerate(demo.arms):
         eef = demo.tcp[:, i, :].astype(np.float64).copy()
         eef[eef[:, 6] < 0, 3:] *= -1  # canonical: w >= 0
+        cmd = demo.action[:, i, :7].astype(np.float64).copy()  # the TCP target (action)
+        cmd[cmd[:, 6] < 0, 3:] *= -1
         g = 1.0 - np.clip(demo.gripper[:, i] / GRIP_OPEN, 0, 1)
         c = 1.0 - np.clip(demo.action[:, i, 7] / GRIP_OPEN, 0, 1)
-        arms[a] = ArmSignals(a, eef=eef, gripper=g, gripper_cmd=c)
+        arms[a] = ArmSignals(a, eef=eef, gripper=g, gripper_cmd=c, eef_cmd=cmd)
     target = demo.variant.params.get("target") or demo.object_names[0]
     return EpisodeSignals(f"sim/{demo.seed}", ts, arms, None,
                           {"target": str(target).replace("_", " ")})

@@ -3,7 +3,8 @@
 Columns: ``episode_id, episode_index, task, annotator (kinematic|vlm|hybrid), model,
 prompt_version, steps_json ({"Step1": ...}), slots_json ({"Step1": {dimension: {slot:
 value}, "_span_s": [t0, t1]}}), n_steps, words, raw_words, status (ok|failed), reason,
-prompt_tokens, completion_tokens, vlm_calls, cached_calls, seconds``. Every requested
+prompt_tokens, completion_tokens, vlm_calls, cached_calls, vlm_seconds (endpoint latency,
+retries included; 0 for cache hits), seconds (the whole draft)``. Every requested
 episode gets a row: a failure is a row with its reason, never a missing row.
 """
 
@@ -39,7 +40,7 @@ SCHEMA = {
     "steps_json": pl.String, "slots_json": pl.String, "n_steps": pl.Int64, "words": pl.Int64,
     "raw_words": pl.Int64, "status": pl.String, "reason": pl.String,
     "prompt_tokens": pl.Int64, "completion_tokens": pl.Int64, "vlm_calls": pl.Int64,
-    "cached_calls": pl.Int64, "seconds": pl.Float64,
+    "cached_calls": pl.Int64, "vlm_seconds": pl.Float64, "seconds": pl.Float64,
 }
 FrameLoader = Callable[[str, int, int], FrameSet]  # (episode_id, episode_index, n_frames)
 
@@ -67,14 +68,19 @@ def _row(job: Job, **kw: Any) -> dict[str, Any]:
     base = {k: None for k in SCHEMA}
     base.update(episode_id=job.episode_id, episode_index=job.episode_index, task=job.task,
                 raw_words=count_words(job.task), prompt_tokens=0, completion_tokens=0,
-                vlm_calls=0, cached_calls=0, n_steps=0, words=0)
+                vlm_calls=0, cached_calls=0, vlm_seconds=0.0, n_steps=0, words=0)
     base.update(kw)
     return base
 
 
+def _in_step_order(obj: dict[str, Any]) -> str:
+    """Canonical JSON with the top-level keys kept in step order (Step2 before Step10)."""
+    return "{" + ",".join(f"{dumps(k)}:{dumps(v)}" for k, v in obj.items()) + "}"
+
+
 def _draft_cells(d: Draft) -> dict[str, Any]:
-    return dict(steps_json=dumps(d.steps_json()), slots_json=dumps(d.slots_json()),
-                n_steps=len(d.steps), words=d.words)
+    return dict(steps_json=_in_step_order(d.steps_json()),
+                slots_json=_in_step_order(d.slots_json()), n_steps=len(d.steps), words=d.words)
 
 
 def draft_episode(job: Job, ctx: DraftContext) -> dict[str, Any]:
@@ -117,7 +123,8 @@ def _vlm_row(job: Job, ctx: DraftContext, kin: Draft, skeleton: list, t0: float)
     common = dict(annotator=ctx.mode, model=ctx.client.model,
                   prompt_version=prompt_version(*out.prompts), reason=out.reason,
                   prompt_tokens=out.prompt_tokens, completion_tokens=out.completion_tokens,
-                  vlm_calls=out.calls, cached_calls=out.cached_calls)
+                  vlm_calls=out.calls, cached_calls=out.cached_calls,
+                  vlm_seconds=round(out.seconds, 3))
     if out.status != "ok" or out.texts is None:
         return _row(job, status="failed", seconds=round(time.perf_counter() - t0, 3), **common)
     if ctx.mode == "hybrid":
@@ -180,5 +187,6 @@ def summarize(df: pl.DataFrame) -> dict[str, Any]:
         "completion_tokens": int(df["completion_tokens"].sum() or 0),
         "vlm_calls": int(df["vlm_calls"].sum() or 0),
         "cached_calls": int(df["cached_calls"].sum() or 0),
+        "vlm_seconds": round(float(df["vlm_seconds"].sum() or 0.0), 3),
         "draft_seconds": round(float(df["seconds"].sum() or 0.0), 3),
     }

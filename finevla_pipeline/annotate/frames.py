@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -31,6 +32,10 @@ CAP_SINGLE = 1024
 CAP_MULTI = 512
 _WRIST = re.compile(r"wrist|hand|gripper|eye_in_hand|in_hand", re.IGNORECASE)
 Role = Literal["main", "wrist", "side"]
+# LeRobot's torchcodec path shares one cached VideoDecoder per video file across threads,
+# and a v3.0 file holds many episodes: two drafting threads decoding the same file at once
+# crash the process (SIGSEGV). Decoding is serialized; the VLM requests stay concurrent.
+_DECODE_LOCK = threading.Lock()
 
 
 def sample_timestamps(n_frames: int, fps: float, n_views: int = 1, target_fps: float = TARGET_FPS,
@@ -145,8 +150,9 @@ class EpisodeVideos:
         query = [round(sp.from_s + float(t), 6) for t in timestamps]
         if sp.to_s is not None:
             query = [min(q, sp.to_s - 0.5 / self.fps) for q in query]
-        frames = decode_video_frames(sp.path, query, tolerance_s=0.5 / self.fps + 1e-3,
-                                     backend=backend, return_uint8=True)
+        with _DECODE_LOCK:
+            frames = decode_video_frames(sp.path, query, tolerance_s=0.5 / self.fps + 1e-3,
+                                         backend=backend, return_uint8=True)
         return frames.permute(0, 2, 3, 1).contiguous().numpy()
 
 

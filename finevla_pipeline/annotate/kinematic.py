@@ -56,6 +56,9 @@ class ArmSignals:
     eef: ``Float[np.ndarray, "T 7"]`` position (m) + quat_xyzw, base frame, or None.
     joints: ``Float[np.ndarray, "T J"]`` or None. gripper / gripper_cmd: ``Float["T"]`` in
     [0, 1] (0 = open; mean over the slice's dims) measured and commanded, or None.
+    eef_cmd / joints_cmd: the commanded targets (the action side of the same slices), or
+    None. An arm whose measured pose moves while its command stays put was pushed (contact
+    with the other arm or the object), so it is not an actor.
     """
 
     arm: str
@@ -63,6 +66,8 @@ class ArmSignals:
     joints: np.ndarray | None = None
     gripper: np.ndarray | None = None
     gripper_cmd: np.ndarray | None = None
+    eef_cmd: np.ndarray | None = None
+    joints_cmd: np.ndarray | None = None
     effector: str = "gripper"  # "hand" when the gripper slice is a multi-finger hand
 
 
@@ -126,8 +131,10 @@ def signals_from_frames(frames: pl.DataFrame, field_map: FieldMap, objects: dict
         d = parts.setdefault(sl.arm, {})
         if sl.kind == "eef":
             d["eef"] = state if state is not None else action
+            d["eef_cmd"] = action
         elif sl.kind == "joint":
             d["joints"] = state if state is not None else action
+            d["joints_cmd"] = action
         else:
             d["gripper"] = None if state is None else state.mean(axis=1)
             d["gripper_cmd"] = None if action is None else action.mean(axis=1)
@@ -355,12 +362,26 @@ def _rotation(eef: np.ndarray, a: int, b: int, p: KinParams) -> tuple[str, str, 
 
 def _actors(sig: EpisodeSignals, speeds: dict[str, np.ndarray], a: int, b: int,
             main: str, p: KinParams) -> tuple[str, ...]:
-    """The main arm plus every other arm that moves comparably and really goes somewhere."""
+    """The main arm plus every other arm that moves comparably, really goes somewhere and
+    was commanded to (an arm displaced by contact while its command holds still is not
+    acting; without commands the measured motion decides)."""
     energy = {k: float(v[a:b].mean()) if b > a else 0.0 for k, v in speeds.items()}
     top = max(energy.values()) if energy else 0.0
     act = [k for k, e in energy.items() if k != main and top > 0 and e >= 0.35 * top
-           and _significant(sig.arms[k], a, b, p)]
+           and _significant(sig.arms[k], a, b, p) and _commanded(sig.arms[k], a, b, p)]
     return tuple(sorted(set(act) | {main}))
+
+
+def _commanded(arm: ArmSignals, a: int, b: int, p: KinParams) -> bool:
+    """Did the arm's command move in ``[a, b)``? True when the source has no commands.
+
+    Action row t is the target for state t+1, so the window starts one row earlier."""
+    a = max(0, a - 1)
+    if arm.eef is not None and arm.eef_cmd is not None:
+        return _significant(ArmSignals(arm.arm, eef=arm.eef_cmd), a, b, p)
+    if arm.eef is None and arm.joints is not None and arm.joints_cmd is not None:
+        return _significant(ArmSignals(arm.arm, joints=arm.joints_cmd), a, b, p)
+    return True
 
 
 def _holding(events: list[_Piece], arm: str, t: int) -> bool:
