@@ -52,3 +52,32 @@ def test_atomic_dir_replaces_the_whole_directory(tmp_path: Path) -> None:
         (tmp / "new").write_text("2")
     assert sorted(p.name for p in (tmp_path / "d").iterdir()) == ["new"]
     assert [p.name for p in tmp_path.iterdir()] == ["d"]
+
+
+def test_atomic_dir_swaps_in_one_step_on_linux(tmp_path: Path, monkeypatch) -> None:
+    """Where renameat2(RENAME_EXCHANGE) exists the swap is one call: ``path`` never goes
+    missing; without it the two-rename fallback still gives the same result."""
+    import finevla_pipeline.storage as storage
+
+    target = tmp_path / "d"
+    with atomic_dir(target) as tmp:
+        (tmp / "a.txt").write_text("old")
+    calls = []
+    real = storage._exchange
+
+    def spy(a, b):
+        ok = real(a, b)
+        calls.append(ok)
+        assert target.is_dir()  # right after the exchange the target is there
+        return ok
+
+    monkeypatch.setattr(storage, "_exchange", spy)
+    with atomic_dir(target) as tmp:
+        (tmp / "b.txt").write_text("new")
+    assert sorted(p.name for p in target.iterdir()) == ["b.txt"]
+    assert calls == [True] or storage._libc() is None
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".d.")]  # no leftovers
+    monkeypatch.setattr(storage, "_exchange", lambda a, b: False)  # the fallback path
+    with atomic_dir(target) as tmp:
+        (tmp / "c.txt").write_text("newer")
+    assert sorted(p.name for p in target.iterdir()) == ["c.txt"]

@@ -12,6 +12,8 @@ import dagster as dg
 from finevla_pipeline.assets.common import FineVLAResource, md_preview, source_partitions, timed
 from finevla_pipeline.storage import write_parquet
 
+TIMING_COLUMNS = ("seconds", "vlm_seconds")
+
 UPSTREAM = [dg.AssetKey("representatives")]
 
 
@@ -26,7 +28,9 @@ def annotation_drafts(context: dg.AssetExecutionContext, finevla: FineVLAResourc
     src = cfg.source(context.partition_key)
     with timed() as t:
         df, summary = build_drafts(cfg, src)
-        path = write_parquet(df, root.drafts(src.name))
+        # wall-clock timings go to the metadata only: the table stays byte-identical on re-runs
+        path = write_parquet(df.drop([c for c in TIMING_COLUMNS if c in df.columns]),
+                             root.drafts(src.name))
     context.log.info(f"{src.name}: {summary['ok']}/{summary['episodes']} drafts ok "
                      f"({', '.join(summary['annotators'])})")
     if summary["failed"]:

@@ -32,7 +32,7 @@ from finevla_pipeline.canonical.quality import (
     mean_sq_jerk,
 )
 from finevla_pipeline.config import FieldMap, Thresholds
-from finevla_pipeline.sources.lerobot import DataFileError, LeRobotV3
+from finevla_pipeline.sources.lerobot import DataFileError, LeRobotV3, SourceError
 
 CANONICAL_WIDTH = {"eef": 7}
 EPISODE_SCHEMA = {
@@ -93,6 +93,11 @@ def _non_finite(ep: CanonicalEpisode) -> str | None:
 
 def _segments(ds: LeRobotV3, meta_row: dict) -> list[tuple[Path, float, float]]:
     ep = int(meta_row["episode_index"])
+    for k in ds.video_keys:
+        for col in (f"videos/{k}/from_timestamp", f"videos/{k}/to_timestamp"):
+            if meta_row.get(col) is None:
+                raise SourceError(f"{ds.dir / 'meta' / 'episodes'}: episode {ep}: no '{col}' "
+                                  "(the v3.0 episode metadata must give each video's segment)")
     return [(ds.video_file(ep, k), float(meta_row[f"videos/{k}/from_timestamp"]),
              float(meta_row[f"videos/{k}/to_timestamp"])) for k in ds.video_keys]
 

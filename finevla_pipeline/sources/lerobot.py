@@ -106,8 +106,15 @@ def validate_v21(dataset_dir: Path) -> dict:
     episodes = _read_jsonl(meta / "episodes.jsonl")
     if not episodes:
         raise SourceError(f"{meta / 'episodes.jsonl'}: empty dataset (no episodes)")
+    for n, e in enumerate(episodes, 1):
+        if not isinstance(e, dict) or "episode_index" not in e:
+            raise SourceError(f"{meta / 'episodes.jsonl'}: line {n}: no 'episode_index' field")
     check_contiguous([e["episode_index"] for e in episodes], meta / "episodes.jsonl")
     chunks = int(info.get("chunks_size", 1000))
+    for field in ("features", "data_path"):
+        if field not in info:
+            raise SourceError(f"{meta / 'info.json'}: no '{field}' field (not a LeRobot v2.1 "
+                              "dataset?)")
     video_keys = [k for k, f in info["features"].items() if f.get("dtype") == "video"]
     for e in episodes:
         ep = int(e["episode_index"])

@@ -237,7 +237,8 @@ def test_hybrid_drafts_over_http_with_cache(fresh, sheets):
         assert meta["prompt_tokens"] == 100 * n and meta["completion_tokens"] == 20 * n
         assert meta["vlm_seconds"] > 0 and meta["draft_seconds"] >= meta["vlm_seconds"]
         assert meta["seconds"] > 0
-        assert df["vlm_seconds"].min() >= 0.05  # the server takes 50 ms per request
+        assert meta["vlm_seconds"] >= 0.05 * n  # the server takes 50 ms per request
+        assert "seconds" not in df.columns  # timings live in the metadata only
 
         # the second materialization is served from the cache: no new request
         res2 = _materialize([asset], cfg)

@@ -93,9 +93,6 @@ def test_drafts_identical_apart_from_timing(runs) -> None:
     assert a.select(keep).equals(b.select(keep))
 
 
-@pytest.mark.xfail(strict=True, reason="drafts/<source>.parquet stores wall-clock seconds per "
-                   "draft (finevla_pipeline/annotate), so two identical runs differ; when "
-                   "that column is gone, drop this marker")
 def test_drafts_byte_identical(runs) -> None:
     a, b = runs
     assert a[DRAFTS] == b[DRAFTS]

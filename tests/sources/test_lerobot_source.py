@@ -212,3 +212,22 @@ def test_unknown_version_and_missing_dir(tmp_path: Path, synthetic_ds: Path) -> 
     shutil.rmtree(ds / "meta")
     with pytest.raises(SourceError, match=r"info\.json: not found"):
         prepare_lerobot(ds, tmp_path / "x", "t/x")
+
+
+def test_v21_info_without_features_names_the_file(tmp_path):
+    import json
+
+    import pytest
+
+    from finevla_pipeline.sources.lerobot import SourceError, validate_v21
+
+    meta = tmp_path / "ds" / "meta"
+    meta.mkdir(parents=True)
+    (meta / "info.json").write_text(json.dumps({"codebase_version": "v2.1", "fps": 30,
+                                                "data_path": "x"}))
+    (meta / "episodes.jsonl").write_text(json.dumps({"episode_index": 0, "length": 3}) + "\n")
+    with pytest.raises(SourceError, match=r"info.json: no 'features' field"):
+        validate_v21(tmp_path / "ds")
+    (meta / "episodes.jsonl").write_text(json.dumps({"length": 3}) + "\n")
+    with pytest.raises(SourceError, match=r"episodes.jsonl: line 1: no 'episode_index'"):
+        validate_v21(tmp_path / "ds")
