@@ -27,8 +27,13 @@ from pathlib import Path
 
 import numpy as np
 
-from finevla_pipeline.annotate.kinematic import (AXES, ArmSignals, EpisodeSignals, KStep,
-                                                 annotate_signals)
+from finevla_pipeline.annotate.kinematic import (
+    AXES,
+    ArmSignals,
+    EpisodeSignals,
+    KStep,
+    annotate_signals,
+)
 
 THRESHOLDS = {"step_count_pm1": 0.90, "active_arm": 0.98, "rotation_direction": 0.95,
               "approach_direction": 0.90, "translation_direction": 0.90}
@@ -96,9 +101,9 @@ def score_demo(demo, steps: list[KStep]) -> dict[str, list[bool]]:
 
 
 def run(seeds: int, tasks: list[str] | None) -> dict:
-    from finevla_policy.sim.envs import make_env  # noqa: PLC0415
-    from finevla_policy.sim.rollout import run_demo  # noqa: PLC0415
-    from finevla_policy.sim.tasks import TASKS  # noqa: PLC0415
+    from finevla_policy.sim.envs import make_env
+    from finevla_policy.sim.rollout import run_demo
+    from finevla_policy.sim.tasks import TASKS
 
     totals: dict[str, list[bool]] = defaultdict(list)
     per_task: dict[str, dict[str, list[bool]]] = {}

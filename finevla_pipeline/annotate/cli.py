@@ -41,7 +41,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _drafts(args) -> int:
-    from finevla_pipeline.annotate.pipeline import build_drafts  # noqa: PLC0415
+    from finevla_pipeline.annotate.pipeline import build_drafts
 
     cfg = load_config(args.config)
     src = cfg.source(args.source)
@@ -53,11 +53,10 @@ def _drafts(args) -> int:
 
 
 def _episode(args) -> int:
-    import polars as pl  # noqa: PLC0415
+    import polars as pl
 
-    from finevla_pipeline.annotate.drafts import draft_episode, jobs_from_tables  # noqa: PLC0415
-    from finevla_pipeline.annotate.pipeline import (load_inputs, make_context,  # noqa: PLC0415
-                                                    privileged_objects)
+    from finevla_pipeline.annotate.drafts import draft_episode, jobs_from_tables
+    from finevla_pipeline.annotate.pipeline import load_inputs, make_context, privileged_objects
 
     cfg = load_config(args.config)
     src, root = cfg.source(args.source), DataRoot(cfg.root)
@@ -78,22 +77,21 @@ def _episode(args) -> int:
 
 
 def _prompt(args) -> int:
-    from finevla_pipeline.annotate.prompts import load_prompt  # noqa: PLC0415
+    from finevla_pipeline.annotate.prompts import load_prompt
 
     t = load_prompt(args.name)
-    values = dict(task=args.task, n_frames=40, fps=4.0, duration_s="10.0", n_views=3,
-                  views="MAIN view (front); WRIST view (left_wrist); WRIST view (right_wrist)",
-                  n_steps=3, skeleton="Step1: 0.00s-1.00s; primitive=approach",
-                  previous="(previous answer)", error="(error)", count_rule="")
+    values = {"task": args.task, "n_frames": 40, "fps": 4.0, "duration_s": "10.0", "n_views": 3,
+                  "views": "MAIN view (front); WRIST view (left_wrist); WRIST view (right_wrist)",
+                  "n_steps": 3, "skeleton": "Step1: 0.00s-1.00s; primitive=approach",
+                  "previous": "(previous answer)", "error": "(error)", "count_rule": ""}
     system, user = t.render(**values)
     print(f"# {t.tag}\n\n[system]\n{system}\n\n[user]\n{user}")
     return 0
 
 
 def _sheet(args) -> int:
-    from finevla_pipeline.annotate.frames import (EpisodeVideos, contact_sheets,  # noqa: PLC0415
-                                                  load_frames, to_jpeg)
-    from finevla_pipeline.storage import write_bytes  # noqa: PLC0415
+    from finevla_pipeline.annotate.frames import EpisodeVideos, contact_sheets, load_frames, to_jpeg
+    from finevla_pipeline.storage import write_bytes
 
     videos = EpisodeVideos(args.dataset)
     n = _episode_length(args.dataset, args.episode)
@@ -108,7 +106,7 @@ def _sheet(args) -> int:
 
 
 def _episode_length(dataset: Path, episode: int) -> int:
-    import polars as pl  # noqa: PLC0415
+    import polars as pl
 
     jl = dataset / "meta" / "episodes.jsonl"
     if jl.is_file():

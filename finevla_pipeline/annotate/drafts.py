@@ -79,8 +79,8 @@ def _in_step_order(obj: dict[str, Any]) -> str:
 
 
 def _draft_cells(d: Draft) -> dict[str, Any]:
-    return dict(steps_json=_in_step_order(d.steps_json()),
-                slots_json=_in_step_order(d.slots_json()), n_steps=len(d.steps), words=d.words)
+    return {"steps_json": _in_step_order(d.steps_json()),
+                "slots_json": _in_step_order(d.slots_json()), "n_steps": len(d.steps), "words": d.words}
 
 
 def draft_episode(job: Job, ctx: DraftContext) -> dict[str, Any]:
@@ -120,11 +120,11 @@ def _vlm_row(job: Job, ctx: DraftContext, kin: Draft, skeleton: list, t0: float)
     from finevla_pipeline.annotate.prompts import prompt_version
 
     out = draft_with_vlm(ctx.client, req, expected, names)
-    common = dict(annotator=ctx.mode, model=ctx.client.model,
-                  prompt_version=prompt_version(*out.prompts), reason=out.reason,
-                  prompt_tokens=out.prompt_tokens, completion_tokens=out.completion_tokens,
-                  vlm_calls=out.calls, cached_calls=out.cached_calls,
-                  vlm_seconds=round(out.seconds, 3))
+    common = {"annotator": ctx.mode, "model": ctx.client.model,
+                  "prompt_version": prompt_version(*out.prompts), "reason": out.reason,
+                  "prompt_tokens": out.prompt_tokens, "completion_tokens": out.completion_tokens,
+                  "vlm_calls": out.calls, "cached_calls": out.cached_calls,
+                  "vlm_seconds": round(out.seconds, 3)}
     if out.status != "ok" or out.texts is None:
         return _row(job, status="failed", seconds=round(time.perf_counter() - t0, 3), **common)
     if ctx.mode == "hybrid":

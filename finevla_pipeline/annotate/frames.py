@@ -47,7 +47,7 @@ def sample_timestamps(n_frames: int, fps: float, n_views: int = 1, target_fps: f
     if fps <= target_fps:
         idx = np.arange(n_frames)
     else:
-        n = int(math.floor((n_frames - 1) / fps * target_fps + 1e-9)) + 1
+        n = math.floor((n_frames - 1) / fps * target_fps + 1e-9) + 1
         idx = np.round(np.arange(n) * fps / target_fps).astype(int)
     if len(idx) > cap:  # too long: uniform over the episode at the cap
         idx = np.round(np.linspace(0, n_frames - 1, cap)).astype(int)

@@ -413,8 +413,8 @@ def label_pieces(sig: EpisodeSignals, pieces: list[_Piece], speeds: dict[str, np
     target = sig.objects.get("target")
     for k, q in enumerate(pieces):
         arm_sig = sig.arms[q.arm]
-        base = dict(start=q.start, stop=q.stop, start_s=float(ts[q.start]),
-                    end_s=float(ts[q.stop - 1]), actors=(q.arm,), target=target)
+        base = {"start": q.start, "stop": q.stop, "start_s": float(ts[q.start]),
+                    "end_s": float(ts[q.stop - 1]), "actors": (q.arm,), "target": target}
         if q.kind in ("close", "open"):
             prim, g = ("grasp", "closing") if q.kind == "close" else ("release", "opening")
             empty = q.kind == "open" and not _holding(events, q.arm, q.start - 1)

@@ -19,7 +19,7 @@ from finevla_pipeline.config import load_config, load_preset
 from finevla_pipeline.storage import DataRoot, write_parquet
 
 DIRECTIONS = re.compile(r"\b(forward|backward|up|down|clockwise|counterclockwise|above|"
-                        r"below|toward the (?:left|right))\b", re.I)
+                        r"below|toward the (?:left|right))\b", re.IGNORECASE)
 FIELD_MAP = {"slices": [
     {"name": "main_eef", "arm": "main", "kind": "eef",
      "state": {"start": 0, "stop": 7, "tag": "abs_quat"},

@@ -7,9 +7,18 @@ import numpy as np
 import pytest
 from annotate_synth import tiny_frameset
 
-from finevla_pipeline.annotate.frames import (CAP_MULTI, CAP_SINGLE, EpisodeVideos, ViewFrames,
-                                              contact_sheets, draw_timestamp, load_frames,
-                                              sample_timestamps, to_jpeg, view_roles)
+from finevla_pipeline.annotate.frames import (
+    CAP_MULTI,
+    CAP_SINGLE,
+    EpisodeVideos,
+    ViewFrames,
+    contact_sheets,
+    draw_timestamp,
+    load_frames,
+    sample_timestamps,
+    to_jpeg,
+    view_roles,
+)
 from finevla_pipeline.annotate.hybrid import frame_parts
 
 

@@ -2,21 +2,33 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import re
 
 import numpy as np
 import pytest
-from annotate_synth import (PICK_PLACE, PICK_PLACE_PRIMS, Seg, eef_field_map, episode,
-                            joint_field_map, to_frames)
+from annotate_synth import (
+    PICK_PLACE,
+    PICK_PLACE_PRIMS,
+    Seg,
+    eef_field_map,
+    episode,
+    joint_field_map,
+    to_frames,
+)
 
-from finevla_pipeline.annotate.kinematic import (ArmSignals, EpisodeSignals, annotate_signals,
-                                                 signals_from_frames)
+from finevla_pipeline.annotate.kinematic import (
+    ArmSignals,
+    EpisodeSignals,
+    annotate_signals,
+    signals_from_frames,
+)
 from finevla_pipeline.annotate.render import skeleton_draft
 from finevla_pipeline.annotate.schema import validate_draft
 
 DIRECTION_WORDS = re.compile(r"\b(forward|backward|left|right|up|down|clockwise|"
-                             r"counterclockwise|above|below)\b", re.I)
+                             r"counterclockwise|above|below)\b", re.IGNORECASE)
 
 
 def prims(steps):
@@ -39,7 +51,7 @@ def test_pick_place_facts(noise):
     # spans are ordered, inside the episode, and do not overlap
     ends = [(s.start, s.stop) for s in steps]
     assert all(a < b for a, b in ends)
-    assert all(b1 <= a2 for (_, b1), (a2, _) in zip(ends, ends[1:], strict=False))
+    assert all(b1 <= a2 for (_, b1), (a2, _) in itertools.pairwise(ends))
     d = skeleton_draft(sig.episode_id, steps)
     validate_draft(d)
     assert "red cube" in d.steps_json()["Step2"]

@@ -7,8 +7,15 @@ import json
 import pytest
 
 from finevla_pipeline.annotate.prompts import VARIANTS, PromptError, load_prompt, prompt_version
-from finevla_pipeline.annotate.schema import (Draft, SchemaError, Step, count_words, load_schema,
-                                              parse_steps, validate_draft)
+from finevla_pipeline.annotate.schema import (
+    Draft,
+    SchemaError,
+    Step,
+    count_words,
+    load_schema,
+    parse_steps,
+    validate_draft,
+)
 from finevla_pipeline.annotate.vlm import JSONExtractError, extract_json
 
 

@@ -27,8 +27,8 @@ KEY = "sk-test-SECRET-1234"
 
 
 def spec(server, **kw):
-    base = dict(base_url=server.base_url, model="fake-vl", api_key_env="FINEVLA_TEST_KEY",
-                timeout_s=2.0, max_retries=3, max_concurrency=2, backoff_s=0.01)
+    base = {"base_url": server.base_url, "model": "fake-vl", "api_key_env": "FINEVLA_TEST_KEY",
+                "timeout_s": 2.0, "max_retries": 3, "max_concurrency": 2, "backoff_s": 0.01}
     base.update(kw)
     return VLMSpec(**base)
 
