@@ -5,6 +5,7 @@ and a sensor that re-materializes ``verified_annotations`` for sources with new 
 import json
 
 import dagster as dg
+from pydantic import Field
 
 from finevla_pipeline.assets.common import (
     FineVLAResource,
@@ -63,11 +64,20 @@ def verified_annotations(context: dg.AssetExecutionContext, finevla: FineVLAReso
                                         "edit_distance", "dtw_distance", "steps_json"))})
 
 
+class FGExportConfig(dg.Config):
+    """Run config of ``fg_lerobot_dataset``."""
+
+    instruction: str = Field(default="raw", description=(
+        "what `task` holds for labelled episodes: raw (the original task), fg (the FG "
+        "instruction) or both ('<task>: <FG>'); the fg_* features are written in every mode"))
+
+
 @dg.asset(partitions_def=source_partitions, group_name="review", deps=[verified_annotations],
           description="LeRobot v3.0 copy of the source dataset with the FG instruction per "
-                      "frame next to the original task.")
-def fg_lerobot_dataset(context: dg.AssetExecutionContext, finevla: FineVLAResource
-                       ) -> dg.MaterializeResult:
+                      "frame next to the original task (config `instruction`: raw | fg | both "
+                      "sets what `task` holds).")
+def fg_lerobot_dataset(context: dg.AssetExecutionContext, finevla: FineVLAResource,
+                       config: FGExportConfig) -> dg.MaterializeResult:
     import polars as pl
 
     from finevla_pipeline.review.export import export_fg
@@ -82,9 +92,10 @@ def fg_lerobot_dataset(context: dg.AssetExecutionContext, finevla: FineVLAResour
     out = service.export_dir(cfg, src.name)
     with timed() as t, atomic_dir(out) as tmp:
         counts = export_fg(service.dataset_dir(cfg, src), verified, tmp / "lerobot",
-                           repo_id=f"finevla/{src.name}_fg")
+                           repo_id=f"finevla/{src.name}_fg", instruction=config.instruction)
     return dg.MaterializeResult(metadata={"path": dg.MetadataValue.path(str(out / "lerobot")),
-                                          "seconds": t["seconds"], **counts})
+                                          "seconds": t["seconds"],
+                                          "instruction": config.instruction, **counts})
 
 
 @dg.sensor(asset_selection=[verified_annotations], minimum_interval_seconds=30,

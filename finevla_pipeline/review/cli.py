@@ -4,7 +4,7 @@
     finevla review serve [--host 127.0.0.1] [--port 8765]
     finevla review import [SOURCE ...]
     finevla review status
-    finevla review export SOURCE [--out DIR]
+    finevla review export SOURCE [--out DIR] [--instruction raw|fg|both]
 
 ``--config PATH`` picks the pipeline config, ``--db URL`` overrides ``review.database_url``
 (``sqlite:///path`` or ``postgresql://user:pass@host/db``).
@@ -41,6 +41,10 @@ def _parser() -> argparse.ArgumentParser:
     e = sub.add_parser("export", help="write the FG LeRobot v3.0 copy of a source dataset")
     e.add_argument("source")
     e.add_argument("--out", default=None, help="default: <data root>/export/<source>/lerobot")
+    e.add_argument("--instruction", choices=("raw", "fg", "both"), default="raw",
+                   help="what the dataset's `task` holds for labelled episodes: raw (original, "
+                        "default), fg (the FG instruction) or both ('<task>: <FG>'); the "
+                        "fg_* features are written in every mode")
     return p
 
 
@@ -110,7 +114,8 @@ def _run(args: argparse.Namespace, cfg, store, service) -> int:
         out = Path(args.out) if args.out else service.export_dir(cfg, src.name) / "lerobot"
         counts = export_fg_atomic(service.dataset_dir(cfg, src),
                                   service.build_verified(store, cfg, src), out,
-                                  repo_id=f"finevla/{src.name}_fg")
+                                  repo_id=f"finevla/{src.name}_fg",
+                                  instruction=args.instruction)
         print(f"wrote {out}: {counts}")
         return 0
     raise AssertionError(args.cmd)
