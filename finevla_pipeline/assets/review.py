@@ -28,13 +28,9 @@ def review_queue(context: dg.AssetExecutionContext, finevla: FineVLAResource
                  ) -> dg.MaterializeResult:
     cfg = finevla.config()
     src = cfg.source(context.partition_key)
-    store = service.open_store(cfg)
-    try:
-        with timed() as t:
-            report = service.import_source(store, cfg, src)
+    with service.store_session(cfg) as store, timed() as t:
+        report = service.import_source(store, cfg, src)
         progress = store.progress(src.name)
-    finally:
-        store.dispose()
     return dg.MaterializeResult(metadata={
         "import": dg.MetadataValue.json(report), **{k: int(v) for k, v in progress.items()},
         "seconds": t["seconds"]})
@@ -47,13 +43,9 @@ def verified_annotations(context: dg.AssetExecutionContext, finevla: FineVLAReso
                          ) -> dg.MaterializeResult:
     cfg = finevla.config()
     src = cfg.source(context.partition_key)
-    store = service.open_store(cfg)
-    try:
-        with timed() as t:
-            df = service.build_verified(store, cfg, src)
-            path = write_parquet(df, finevla.root().verified(src.name))
-    finally:
-        store.dispose()
+    with service.store_session(cfg) as store, timed() as t:
+        df = service.build_verified(store, cfg, src)
+        path = write_parquet(df, finevla.root().verified(src.name))
     return dg.MaterializeResult(metadata={
         "path": dg.MetadataValue.path(str(path)), "rows": df.height, "seconds": t["seconds"], "by_provenance": dg.MetadataValue.json(
             counts_by(df, "provenance")),
@@ -105,11 +97,8 @@ def fg_lerobot_dataset(context: dg.AssetExecutionContext, finevla: FineVLAResour
 def review_verdicts_sensor(context: dg.SensorEvaluationContext, finevla: FineVLAResource
                            ) -> dg.SensorResult:
     cfg = finevla.config()
-    store = service.open_store(cfg)
-    try:
+    with service.store_session(cfg) as store:
         marks = store.verdict_marks()
-    finally:
-        store.dispose()
     return sensor_result(marks, context.cursor, source_partitions.get_partition_keys())
 
 

@@ -211,22 +211,21 @@ def _wide_vectors(typingctx):
     return types.none(), codegen
 
 
-def _vsqrt_ir(builder, x, vt):
-    """IR of the fast sqrt of a ``<4 x double>`` ``x >= 0``: ``vrsqrt14pd`` seed (relative
-    error < 2⁻¹⁴), one coupled Newton–Raphson (Goldschmidt) step for ``s ≈ √x`` and
-    ``h ≈ 1/(2√x)``, then the residual correction ``s += (x − s²)·h`` (all FMA). Within 1 ulp
-    of the IEEE sqrt (max relative error 2.2e-16 measured on 10⁵ values over 60 decades;
-    0 stays exactly 0; an ``x`` below 1e-300 gives a value in [0, 1e-150]). Without
-    AVX-512VL: the IEEE ``llvm.sqrt`` of the vector."""
-    mod = builder.module
+def _ieee_vsqrt(builder, x, vt):
+    fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(vt, [vt]),
+                                        f"llvm.sqrt.v{vt.count}f64")
+    return builder.call(fn, [x])
+
+
+def _rsqrt_newton(builder, x, vt):
+    """The shared start of the fast square roots: the ``vrsqrt14pd`` seed ``r`` of
+    ``max(x, tiny)``, ``s = x·r``, ``h = r/2`` and the Newton residual ``e = 0.5 − s·h``.
+    Returns ``(fma, s, h, e)``."""
     n = vt.count
-    if not _HAS_RSQRT14:
-        fn = cgutils.get_or_insert_function(mod, ir.FunctionType(vt, [vt]), f"llvm.sqrt.v{n}f64")
-        return builder.call(fn, [x])
-    fma = cgutils.get_or_insert_function(mod, ir.FunctionType(vt, [vt, vt, vt]),
+    fma = cgutils.get_or_insert_function(builder.module, ir.FunctionType(vt, [vt, vt, vt]),
                                          f"llvm.fma.v{n}f64")
     rsq = cgutils.get_or_insert_function(
-        mod, ir.FunctionType(vt, [vt, vt, ir.IntType(8)]),
+        builder.module, ir.FunctionType(vt, [vt, vt, ir.IntType(8)]),
         f"llvm.x86.avx512.rsqrt14.pd.{64 * n}")
 
     def splat(v):
@@ -238,6 +237,19 @@ def _vsqrt_ir(builder, x, vt):
     sq = builder.fmul(x, r)  # x = 0 -> 0
     h = builder.fmul(half, r)
     e = builder.call(fma, [builder.fneg(sq), h, half])  # 0.5 - s*h
+    return fma, sq, h, e
+
+
+def _vsqrt_ir(builder, x, vt):
+    """IR of the fast sqrt of a ``<4 x double>`` ``x >= 0``: ``vrsqrt14pd`` seed (relative
+    error < 2⁻¹⁴), one coupled Newton–Raphson (Goldschmidt) step for ``s ≈ √x`` and
+    ``h ≈ 1/(2√x)``, then the residual correction ``s += (x − s²)·h`` (all FMA). Within 1 ulp
+    of the IEEE sqrt (max relative error 2.2e-16 measured on 10⁵ values over 60 decades;
+    0 stays exactly 0; an ``x`` below 1e-300 gives a value in [0, 1e-150]). Without
+    AVX-512VL: the IEEE ``llvm.sqrt`` of the vector."""
+    if not _HAS_RSQRT14:
+        return _ieee_vsqrt(builder, x, vt)
+    fma, sq, h, e = _rsqrt_newton(builder, x, vt)
     sq = builder.call(fma, [sq, e, sq])
     h = builder.call(fma, [h, e, h])
     d = builder.call(fma, [builder.fneg(sq), sq, x])  # x - s*s, exact
@@ -272,26 +284,9 @@ def _vsqrt_lo_ir(builder, x, vt):
     """Cheaper fast sqrt for the arccos radicand ``1 − a``: ``vrsqrt14pd`` seed and one
     Newton–Raphson step for ``√x`` only; relative error < 6e-9, i.e. < 1e-8 rad on the
     arccos (whose polynomial alone errs by up to 2.2e-8 rad)."""
-    mod = builder.module
-    n = vt.count
     if not _HAS_RSQRT14:
-        fn = cgutils.get_or_insert_function(mod, ir.FunctionType(vt, [vt]), f"llvm.sqrt.v{n}f64")
-        return builder.call(fn, [x])
-    fma = cgutils.get_or_insert_function(mod, ir.FunctionType(vt, [vt, vt, vt]),
-                                         f"llvm.fma.v{n}f64")
-    rsq = cgutils.get_or_insert_function(
-        mod, ir.FunctionType(vt, [vt, vt, ir.IntType(8)]),
-        f"llvm.x86.avx512.rsqrt14.pd.{64 * n}")
-
-    def splat(v):
-        return ir.Constant(vt, [ir.Constant(ir.DoubleType(), v)] * n)
-
-    half, tiny = splat(0.5), splat(_TINY)
-    xs = builder.select(builder.fcmp_ordered(">", x, tiny), x, tiny)
-    r = builder.call(rsq, [xs, splat(0.0), ir.Constant(ir.IntType(8), 0xFF)])
-    sq = builder.fmul(x, r)
-    h = builder.fmul(half, r)
-    e = builder.call(fma, [builder.fneg(sq), h, half])
+        return _ieee_vsqrt(builder, x, vt)
+    fma, sq, _h, e = _rsqrt_newton(builder, x, vt)
     return builder.call(fma, [sq, e, sq])
 
 

@@ -3,6 +3,8 @@ resolve the data-root paths of one source and call the library functions)."""
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +22,16 @@ def open_store(cfg: Config, url: str | None = None) -> ReviewStore:
     if url:
         return ReviewStore(url, lease_minutes=cfg.review.lease_minutes)
     return ReviewStore.from_config(cfg)
+
+
+@contextlib.contextmanager
+def store_session(cfg: Config, url: str | None = None) -> Iterator[ReviewStore]:
+    """``with store_session(cfg) as store: ...``; the engine is disposed afterwards."""
+    store = open_store(cfg, url)
+    try:
+        yield store
+    finally:
+        store.dispose()
 
 
 def dataset_dir(cfg: Config, src: SourceConfig) -> Path:
