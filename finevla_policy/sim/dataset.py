@@ -19,7 +19,7 @@ import numpy as np
 
 from finevla_policy.sim.tasks import CONTROL_FREQ, TaskSpec, Variant, select_tasks
 
-GENERATOR_VERSION = 1  # bump when demos or the recorded layout change
+GENERATOR_VERSION = 2  # bump when demos or the recorded layout change
 MANIFEST = "finevla_sim.json"
 
 
@@ -78,6 +78,7 @@ def generate_dataset(spec, out_dir: Path, *, source: str = "sim", progress: bool
     t0 = time.perf_counter()
     with atomic_dir(out_dir) as tmp:
         rows = _record(plans, spec, tmp / "ds", source, progress)
+        check_video_segments(tmp / "ds")
         for p in (tmp / "ds").iterdir():
             p.rename(tmp / p.name)
         (tmp / "ds").rmdir()
@@ -86,6 +87,31 @@ def generate_dataset(spec, out_dir: Path, *, source: str = "sim", progress: bool
         write_ground_truth(rows, tmp)
         write_json(_manifest(digest, spec, source, rows, time.perf_counter() - t0), tmp / MANIFEST)
     return out_dir
+
+
+ENCODER_QUEUE_FRAMES = 100_000  # > any episode's length: the encoder never drops a frame
+
+
+def check_video_segments(dataset_dir: Path) -> None:
+    """Every episode's video segment must hold exactly its frames (``to - from == length /
+    fps``); raise naming the episode otherwise, so a generated dataset never ships a
+    recording with lost frames."""
+    import polars as pl
+
+    info = json.loads((dataset_dir / "meta" / "info.json").read_text())
+    fps = float(info["fps"])
+    keys = [k for k, f in info["features"].items() if f.get("dtype") == "video"]
+    if not keys:
+        return
+    meta = pl.read_parquet(sorted((dataset_dir / "meta" / "episodes").rglob("*.parquet")))
+    for row in meta.iter_rows(named=True):
+        for k in keys:
+            frames = round((row[f"videos/{k}/to_timestamp"] - row[f"videos/{k}/from_timestamp"])
+                           * fps)
+            if frames != int(row["length"]):
+                raise RuntimeError(f"{dataset_dir}: episode {row['episode_index']}: video {k} "
+                                   f"has {frames} frames, the episode {row['length']} "
+                                   "(the encoder lost frames)")
 
 
 def _quiet_writers() -> None:
@@ -121,7 +147,11 @@ def _record(plans: list[EpisodePlan], spec, root: Path, source: str, progress: b
     ds = LeRobotDataset.create(repo_id=f"finevla/{source}", fps=CONTROL_FREQ, root=root,
                                features=features(bimanual, cams, spec.image_size),
                                robot_type="panda_bimanual" if bimanual else "panda",
-                               use_videos=bool(cams), streaming_encoding=bool(cams))
+                               use_videos=bool(cams), streaming_encoding=bool(cams),
+                               # offline generation has no real-time limit: LeRobot's
+                               # streaming encoder drops frames when its queue is full (it did
+                               # on 2 loaded cores), so let the queue hold a whole episode
+                               encoder_queue_maxsize=ENCODER_QUEUE_FRAMES)
     retry_rate = float(spec.options.get("retry_rate", 0.15))
     envs: dict[str, Any] = {}
     rows = []

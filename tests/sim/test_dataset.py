@@ -90,3 +90,27 @@ def test_cli_render_writes_a_strip(color_ds, tmp_path):
     assert main(["render", str(path), "--episode", "1", "--out", str(out), "--frames", "4"]) == 0
     img = cv2.imread(str(out))
     assert img is not None and img.shape[1] == 4 * 160 and img.std() > 10
+
+
+def test_lost_video_frames_are_caught(tmp_path):
+    """A recording whose video segment is shorter than its episode (LeRobot's streaming
+    encoder drops frames when its queue is full) fails generation, naming the episode."""
+    import json
+
+    import polars as pl
+    import pytest
+
+    from finevla_policy.sim.dataset import check_video_segments
+
+    (tmp_path / "meta" / "episodes" / "chunk-000").mkdir(parents=True)
+    (tmp_path / "meta" / "info.json").write_text(json.dumps(
+        {"fps": 10, "features": {"observation.images.cam": {"dtype": "video"}}}))
+    k = "videos/observation.images.cam/"
+    table = pl.DataFrame({"episode_index": [0, 1], "length": [62, 71],
+                          k + "from_timestamp": [0.0, 6.2], k + "to_timestamp": [6.2, 13.1]})
+    table.write_parquet(tmp_path / "meta" / "episodes" / "chunk-000" / "file-000.parquet")
+    with pytest.raises(RuntimeError, match=r"episode 1: .* has 69 frames, the episode 71"):
+        check_video_segments(tmp_path)
+    table.with_columns(pl.Series(k + "to_timestamp", [6.2, 13.3])).write_parquet(
+        tmp_path / "meta" / "episodes" / "chunk-000" / "file-000.parquet")
+    check_video_segments(tmp_path)  # consistent: no error
