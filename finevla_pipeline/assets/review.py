@@ -90,10 +90,11 @@ def fg_lerobot_dataset(context: dg.AssetExecutionContext, finevla: FineVLAResour
                                           "instruction": config.instruction, **counts})
 
 
-@dg.sensor(asset_selection=[verified_annotations], minimum_interval_seconds=30,
+@dg.sensor(asset_selection=[verified_annotations, fg_lerobot_dataset],
+           minimum_interval_seconds=30,
            default_status=dg.DefaultSensorStatus.RUNNING,
-           description="Polls the review store; requests verified_annotations for every "
-                       "source with verdicts newer than the cursor.")
+           description="Polls the review store; requests verified_annotations and the FG "
+                       "export for every source with verdicts newer than the cursor.")
 def review_verdicts_sensor(context: dg.SensorEvaluationContext, finevla: FineVLAResource
                            ) -> dg.SensorResult:
     cfg = finevla.config()

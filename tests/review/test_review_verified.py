@@ -152,3 +152,11 @@ def test_sensor_cursor_only_advances_for_requested_sources() -> None:
     assert [r.run_key for r in reset.run_requests] == ["verified:g1:1"]
     with pytest.raises(ValueError, match="unreadable cursor"):
         sensor_result({"g1": 1}, "not json", ["g1"])
+
+
+def test_sensor_runs_cover_verified_and_export():
+    from finevla_pipeline.definitions import defs
+
+    graph = defs.resolve_asset_graph()
+    keys = review_verdicts_sensor.asset_selection.resolve(graph)
+    assert {k.to_user_string() for k in keys} == {"verified_annotations", "fg_lerobot_dataset"}
