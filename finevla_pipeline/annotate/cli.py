@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 from finevla_pipeline.config import ConfigError, load_config
-from finevla_pipeline.storage import DataRoot, write_parquet
+from finevla_pipeline.storage import DataRoot, episode_id, write_parquet
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -61,7 +61,7 @@ def _episode(args) -> int:
     cfg = load_config(args.config)
     src, root = cfg.source(args.source), DataRoot(cfg.root)
     reps, frames = load_inputs(root, src.name)
-    eid = f"{src.name}/{args.episode}"
+    eid = episode_id(src.name, args.episode)
     reps = reps.filter(pl.col("episode_id") == eid)
     if reps.height == 0:
         print(f"{eid}: not a representative of {root.reps(src.name)}", file=sys.stderr)

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import polars as pl
 
+from finevla_pipeline.storage import episode_id, write_parquet
 from finevla_policy.sim.facts import episode_labels, step_records
 from finevla_policy.sim.rollout import Demo
 from finevla_policy.sim.tasks import CONTROL_FREQ
@@ -84,7 +85,7 @@ def add_demo(ds, demo: Demo, cameras: list[str]) -> None:
 def ground_truth_row(demo: Demo, source: str, episode_index: int) -> dict[str, Any]:
     steps = step_records(demo)
     return {
-        "episode_id": f"{source}/{episode_index}",
+        "episode_id": episode_id(source, episode_index),
         "episode_index": episode_index,
         "source": source,
         "task": demo.task.env_id,
@@ -114,8 +115,6 @@ def ground_truth_row(demo: Demo, source: str, episode_index: int) -> dict[str, A
 
 
 def write_ground_truth(rows: list[dict[str, Any]], dataset_dir: Path) -> Path:
-    from finevla_pipeline.storage import write_parquet
-
     df = pl.DataFrame(rows).sort("episode_index")
     return write_parquet(df, Path(dataset_dir) / GROUND_TRUTH_FILE)
 
