@@ -11,6 +11,7 @@ import time
 import urllib.request
 from pathlib import Path
 
+import psutil
 import pytest
 import yaml
 
@@ -52,9 +53,13 @@ def test_dagster_dev_starts_and_stops_on_sigterm(tmp_path, dagster_home):
                 assert proc.poll() is None, proc.stdout.read().decode()[-3000:]
                 time.sleep(2)
         assert "dagster_webserver_version" in body
+        children = psutil.Process(proc.pid).children(recursive=True)
+        assert children, "dagster dev started no processes"
         proc.send_signal(signal.SIGTERM)
-        rc = proc.wait(timeout=60)
-        assert rc is not None
+        proc.wait(timeout=60)
+        # the wrapper's whole tree (dagster dev, webserver, daemon, code server) is gone
+        _gone, alive = psutil.wait_procs(children, timeout=30)
+        assert not alive, [p.cmdline() for p in alive]
         with pytest.raises(OSError):
             urllib.request.urlopen(f"http://127.0.0.1:{port}/server_info", timeout=3)
     finally:
