@@ -8,6 +8,7 @@ open editor then sees a conflict instead of saving over the new draft).
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -49,40 +50,45 @@ def _json_obj(v: Any) -> Any:
     return v
 
 
-def cluster_info(root: DataRoot, source: str) -> dict[str, dict[str, Any]]:
-    """episode_id -> {cluster, cluster_size, is_representative} from clusters/<source>.parquet."""
-    path = root.clusters(source)
+def _by_episode(path: Path, entry: Callable[[pl.DataFrame], Callable[[dict], dict]]
+                ) -> dict[str, dict[str, Any]]:
+    """episode_id -> ``entry(table)(row)`` for every row of the parquet at ``path`` ({} if
+    there is no such file)."""
     if not path.is_file():
         return {}
     df = pl.read_parquet(path)
+    row_entry = entry(df)
+    return {str(row["episode_id"]): row_entry(row) for row in df.iter_rows(named=True)}
+
+
+def _cluster_entry(df: pl.DataFrame) -> Callable[[dict], dict]:
     c_cluster = _col(df, "cluster", "cluster_id")
     c_size = _col(df, "cluster_size", "size")
     c_rep = _col(df, "is_representative", "representative")
-    out: dict[str, dict[str, Any]] = {}
-    for row in df.iter_rows(named=True):
-        out[str(row["episode_id"])] = {
-            "cluster": None if c_cluster is None or row[c_cluster] is None else str(row[c_cluster]),
-            "cluster_size": int(row[c_size]) if c_size and row[c_size] is not None else 1,
-            "is_representative": bool(row[c_rep]) if c_rep else True,
-        }
-    return out
+    return lambda row: {
+        "cluster": None if c_cluster is None or row[c_cluster] is None else str(row[c_cluster]),
+        "cluster_size": int(row[c_size]) if c_size and row[c_size] is not None else 1,
+        "is_representative": bool(row[c_rep]) if c_rep else True,
+    }
+
+
+def _raw_entry(df: pl.DataFrame) -> Callable[[dict], dict]:
+    return lambda row: {
+        "dataset_dir": row.get("dataset_dir"),
+        "cameras": list(row.get("cameras") or []),
+        "task": row.get("task") or "",
+        "episode_index": row.get("episode_index"),
+    }
+
+
+def cluster_info(root: DataRoot, source: str) -> dict[str, dict[str, Any]]:
+    """episode_id -> {cluster, cluster_size, is_representative} from clusters/<source>.parquet."""
+    return _by_episode(root.clusters(source), _cluster_entry)
 
 
 def raw_info(root: DataRoot, source: str) -> dict[str, dict[str, Any]]:
     """episode_id -> {dataset_dir, cameras, task, episode_index} from raw/<source>/index.parquet."""
-    path = root.raw_index(source)
-    if not path.is_file():
-        return {}
-    df = pl.read_parquet(path)
-    out = {}
-    for row in df.iter_rows(named=True):
-        out[str(row["episode_id"])] = {
-            "dataset_dir": row.get("dataset_dir"),
-            "cameras": list(row.get("cameras") or []),
-            "task": row.get("task") or "",
-            "episode_index": row.get("episode_index"),
-        }
-    return out
+    return _by_episode(root.raw_index(source), _raw_entry)
 
 
 CONTEXT_FIELDS = ("cluster", "cluster_size", "is_representative", "dataset_dir", "cameras_json",
