@@ -157,12 +157,9 @@ def _exchange(a: Path, b: Path) -> bool:
 
     Returns False where the call is unavailable (other OS, old kernel or libc, a file
     system without support), so the caller falls back to two renames."""
-    libc = _libc()
-    fn = getattr(libc, "renameat2", None) if libc is not None else None
+    fn = _renameat2()
     if fn is None:
         return False
-    fn.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
-    fn.restype = ctypes.c_int
     rc = fn(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b), _RENAME_EXCHANGE)
     if rc == 0:
         return True
@@ -178,6 +175,18 @@ def _libc() -> ctypes.CDLL | None:
     if sys.platform != "linux" or not name:
         return None
     return ctypes.CDLL(name, use_errno=True)
+
+
+@functools.cache
+def _renameat2():
+    """libc's ``renameat2`` with its signature set, or None where libc lacks it."""
+    libc = _libc()
+    fn = getattr(libc, "renameat2", None) if libc is not None else None
+    if fn is not None:
+        fn.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p,
+                       ctypes.c_uint]
+        fn.restype = ctypes.c_int
+    return fn
 
 
 def write_parquet(df: pl.DataFrame, path: str | os.PathLike[str]) -> Path:

@@ -39,7 +39,7 @@ def summarize(root: DataRoot, source: str) -> None:
                         ("representatives", root.reps(source)),
                         ("drafts", root.drafts(source)),
                         ("verified", root.verified(source))]:
-        n = pl.read_parquet(path).height if path.exists() else None
+        n = pl.scan_parquet(path).select(pl.len()).collect().item() if path.exists() else None
         rows.append((label, n, path))
     print(f"\n{source}:")
     for label, n, path in rows:
