@@ -31,6 +31,11 @@ class EpisodePlan:
     strategy_seed: tuple[int, ...]
 
 
+def scene_seed(seed: int, task_index: int, episode: int) -> int:
+    """The scene seed of episode ``episode`` of the ``task_index``-th task (all its variants)."""
+    return int(seed) * 100_003 + task_index * 10_007 + episode
+
+
 def plan_episodes(spec) -> list[EpisodePlan]:
     """Every episode the spec asks for, in recording order (task, episode, variant)."""
     tasks = select_tasks(list(spec.tasks))
@@ -41,9 +46,9 @@ def plan_episodes(spec) -> list[EpisodePlan]:
     plans = []
     for ti, task in enumerate(tasks):
         for e in range(spec.episodes_per_variant):
-            scene_seed = int(spec.seed) * 100_003 + ti * 10_007 + e
+            scene = scene_seed(spec.seed, ti, e)
             for vi, var in enumerate(task.variants):
-                plans.append(EpisodePlan(task, var, scene_seed, (int(spec.seed), ti, vi, e)))
+                plans.append(EpisodePlan(task, var, scene, (int(spec.seed), ti, vi, e)))
     return plans
 
 

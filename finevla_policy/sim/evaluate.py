@@ -57,6 +57,7 @@ def success_rates(tasks: list[str] | None, episodes: int, seed: int = 0, *,
     """State-only scripted demos per variant: success count and detector agreement."""
     from tqdm import tqdm
 
+    from finevla_policy.sim.dataset import scene_seed
     from finevla_policy.sim.envs import make_env
     from finevla_policy.sim.facts import episode_labels
     from finevla_policy.sim.rollout import run_demo
@@ -74,7 +75,7 @@ def success_rates(tasks: list[str] | None, episodes: int, seed: int = 0, *,
             for e in range(episodes):
                 rng = np.random.default_rng((seed, ti, vi, e))
                 st = sample_strategy(task, var, rng, retry_rate=retry_rate)
-                demo = run_demo(env, var, seed * 100_003 + ti * 10_007 + e, strategy=st)
+                demo = run_demo(env, var, scene_seed(seed, ti, e), strategy=st)
                 ok += demo.success
                 if demo.success:
                     agree += all(agreement(episode_labels(demo), demo.detected).values())
