@@ -145,6 +145,7 @@ def _record(plans: list[EpisodePlan], spec, root: Path, source: str, progress: b
     from finevla_policy.sim.envs import make_env
     from finevla_policy.sim.recording import add_demo, features, ground_truth_row
     from finevla_policy.sim.rollout import run_demo
+    from finevla_policy.sim.scripted import sample_strategy
 
     _quiet_writers()
     cams = list(spec.cameras)
@@ -170,8 +171,6 @@ def _record(plans: list[EpisodePlan], spec, root: Path, source: str, progress: b
                 envs.clear()
                 env = envs[plan.task.env_id] = make_env(plan.task.env_id, cameras=cams,
                                                         image_size=spec.image_size)
-            from finevla_policy.sim.scripted import sample_strategy
-
             rng = np.random.default_rng(plan.strategy_seed)
             st = sample_strategy(plan.task, plan.variant, rng, retry_rate=retry_rate)
             demo = run_demo(env, plan.variant, plan.scene_seed, strategy=st, cameras=tuple(cams))
