@@ -115,6 +115,13 @@ def create_app(store: ReviewStore, *, cookie_secure: bool = False) -> FastAPI:
         if not security.csrf_ok(p.csrf_token, given):
             raise HTTPException(403, "missing or wrong CSRF token")
 
+    async def posted_form(request: Request) -> tuple[security.Principal, Any]:
+        """The signed-in user and the form of a browser POST, its CSRF token checked."""
+        p = principal(request, api=False)
+        form = await request.form()
+        check_csrf(p, _s(form.get("csrf_token")))
+        return p, form
+
     def get_item(item_id: str) -> Item:
         it = store.item(_int_or_404(item_id))
         if it is None:
@@ -170,9 +177,7 @@ def create_app(store: ReviewStore, *, cookie_secure: bool = False) -> FastAPI:
 
     @app.post("/logout")
     async def logout(request: Request) -> Response:
-        p = principal(request, api=False)
-        form = await request.form()
-        check_csrf(p, _s(form.get("csrf_token")))
+        await posted_form(request)
         security.logout(store, request.cookies.get(SESSION_COOKIE, ""))
         resp = RedirectResponse("/login", status_code=303)
         resp.delete_cookie(SESSION_COOKIE)
@@ -224,9 +229,7 @@ def create_app(store: ReviewStore, *, cookie_secure: bool = False) -> FastAPI:
 
     @app.post("/items/{item_id}/decision")
     async def decision_form(request: Request, item_id: str) -> Response:
-        p = principal(request, api=False)
-        form = await request.form()
-        check_csrf(p, _s(form.get("csrf_token")))
+        p, form = await posted_form(request)
         it = get_item(item_id)
         steps = [_s(v) for v in form.getlist("steps")]
         verdicts = {k: _s(form.get(f"verdict_{k}")) for k in DIMENSION_KEYS}
@@ -248,9 +251,7 @@ def create_app(store: ReviewStore, *, cookie_secure: bool = False) -> FastAPI:
 
     @app.post("/items/{item_id}/release")
     async def release_form(request: Request, item_id: str) -> Response:
-        p = principal(request, api=False)
-        form = await request.form()
-        check_csrf(p, _s(form.get("csrf_token")))
+        p, _form = await posted_form(request)
         it = get_item(item_id)
         store.release_lease(it.id, p.name)
         return RedirectResponse("/", status_code=303)
