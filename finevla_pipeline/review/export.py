@@ -98,6 +98,7 @@ def export_fg(dataset_dir: Path, verified: pl.DataFrame, out_dir: Path,
         per_ep[int(r["episode_index"])] = (fg_text(steps), json.dumps(steps, ensure_ascii=False),
                                            str(r["provenance"]))
     ep_of_frame = frame_episode_indices(Path(dataset_dir))
+    frame_eps = set(ep_of_frame.tolist())
     cols = {k: np.empty(len(ep_of_frame), dtype=object) for k in FG_FEATURES}
     for i, ep in enumerate(ep_of_frame.tolist()):
         vals = per_ep.get(ep, ("", "", ""))
@@ -110,7 +111,7 @@ def export_fg(dataset_dir: Path, verified: pl.DataFrame, out_dir: Path,
                                    _data_column(Path(dataset_dir), "task_index")], dtype=object)
         episodes = src.meta.episodes if src.meta.episodes is not None else \
             load_episodes(src.root)
-        for ep in sorted(set(ep_of_frame.tolist())):
+        for ep in sorted(frame_eps):
             tasks = list(episodes[ep]["tasks"])
             if len(tasks) > 1:  # modify_tasks keeps one task per episode: refuse, lose nothing
                 raise ValueError(f"{dataset_dir}: episode {ep} has {len(tasks)} tasks; "
@@ -123,7 +124,7 @@ def export_fg(dataset_dir: Path, verified: pl.DataFrame, out_dir: Path,
                  output_dir=out_dir, repo_id=repo_id)
     if episode_tasks:
         modify_tasks(LeRobotDataset(repo_id=repo_id, root=out_dir), episode_tasks=episode_tasks)
-    labelled = sorted(e for e in per_ep if e in set(ep_of_frame.tolist()))
+    labelled = sorted(e for e in per_ep if e in frame_eps)
     return {"episodes": int(src.meta.total_episodes), "labelled_episodes": len(labelled),
             "frames": len(ep_of_frame),
             "labelled_frames": int(np.isin(ep_of_frame, labelled).sum())}
