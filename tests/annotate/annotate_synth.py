@@ -124,34 +124,28 @@ def to_frames(sig: EpisodeSignals, episode_index: int, source="synth",
     return pl.DataFrame(cols)
 
 
-def eef_field_map(arms=("main",)):
+def _field_map(arms, width, name, kind, tag):
+    """Per arm: ``width - 1`` values of ``kind`` (``tag``), then one gripper value."""
     from finevla_pipeline.config import FieldMap, SliceSpec, VecRef
 
     slices = []
     for i, a in enumerate(arms):
-        o = 8 * i
-        slices.append(SliceSpec(name=f"{a}_eef", arm=a, kind="eef",
-                                state=VecRef(start=o, stop=o + 7, tag="abs_quat"),
-                                action=VecRef(start=o, stop=o + 7, tag="abs_quat")))
+        o, g = width * i, width * (i + 1) - 1
+        slices.append(SliceSpec(name=f"{a}_{name}", arm=a, kind=kind,
+                                state=VecRef(start=o, stop=g, tag=tag),
+                                action=VecRef(start=o, stop=g, tag=tag)))
         slices.append(SliceSpec(name=f"{a}_gripper", arm=a, kind="gripper",
-                                state=VecRef(start=o + 7, stop=o + 8, tag="abs_joint"),
-                                action=VecRef(start=o + 7, stop=o + 8, tag="abs_joint")))
+                                state=VecRef(start=g, stop=g + 1, tag="abs_joint"),
+                                action=VecRef(start=g, stop=g + 1, tag="abs_joint")))
     return FieldMap(slices=slices)
+
+
+def eef_field_map(arms=("main",)):
+    return _field_map(arms, 8, "eef", "eef", "abs_quat")
 
 
 def joint_field_map(arms=("main",)):
-    from finevla_pipeline.config import FieldMap, SliceSpec, VecRef
-
-    slices = []
-    for i, a in enumerate(arms):
-        o = 6 * i
-        slices.append(SliceSpec(name=f"{a}_arm", arm=a, kind="joint",
-                                state=VecRef(start=o, stop=o + 5, tag="abs_joint"),
-                                action=VecRef(start=o, stop=o + 5, tag="abs_joint")))
-        slices.append(SliceSpec(name=f"{a}_gripper", arm=a, kind="gripper",
-                                state=VecRef(start=o + 5, stop=o + 6, tag="abs_joint"),
-                                action=VecRef(start=o + 5, stop=o + 6, tag="abs_joint")))
-    return FieldMap(slices=slices)
+    return _field_map(arms, 6, "arm", "joint", "abs_joint")
 
 
 def tiny_frameset(episode_id="synth/0", n=4, views=("observation.images.front",)):
