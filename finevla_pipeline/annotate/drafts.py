@@ -21,6 +21,7 @@ import polars as pl
 from finevla_pipeline.annotate.frames import FrameSet
 from finevla_pipeline.annotate.hybrid import build_request, draft_with_vlm
 from finevla_pipeline.annotate.kinematic import KinParams, annotate_signals, signals_from_frames
+from finevla_pipeline.annotate.prompts import prompt_version
 from finevla_pipeline.annotate.render import skeleton_draft
 from finevla_pipeline.annotate.schema import (
     Draft,
@@ -117,8 +118,6 @@ def _vlm_row(job: Job, ctx: DraftContext, kin: Draft, skeleton: list, t0: float)
     fs = ctx.frame_loader(job.episode_id, job.episode_index, job.frames.height)
     req, names, expected = build_request(job.task, fs, ctx.mode, skeleton or None,
                                          ctx.contact_sheets)
-    from finevla_pipeline.annotate.prompts import prompt_version
-
     out = draft_with_vlm(ctx.client, req, expected, names)
     common = {"annotator": ctx.mode, "model": ctx.client.model,
                   "prompt_version": prompt_version(*out.prompts), "reason": out.reason,
