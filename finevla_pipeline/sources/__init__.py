@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from finevla_pipeline.config import Config, SourceConfig
+from finevla_pipeline.config import Config, SimSpec, SourceConfig
 from finevla_pipeline.storage import DataRoot
 
 
@@ -29,12 +29,7 @@ def prepare_source(cfg: Config, src: SourceConfig, root: DataRoot) -> Path:
     if src.format == "maniskill":
         from finevla_policy.sim.dataset import generate_dataset
 
-        if src.sim is None:
-            from finevla_pipeline.config import SimSpec
-
-            spec = SimSpec()
-        else:
-            spec = src.sim
+        spec = src.sim if src.sim is not None else SimSpec()
         return Path(generate_dataset(spec, root.raw_dataset_dir(src.name)))
     raise ValueError(f"{cfg.config_path}: source {src.name!r}: format: unknown format "
                      f"{src.format!r}")
