@@ -525,6 +525,27 @@ def _gather(F, offs, lens, idx, buf, dim):
                 buf[(t * dim + d) * LANES + ln] = F[o + t, d]
 
 
+@nb.njit(cache=True, nogil=True)
+def _load_block(F, offs, lens, pa, pb, blk, ia, ib, na, nbv, X, Y, dim):
+    """Lanes of block ``blk``: pair indices into ``ia``/``ib``, lengths into ``na``/``nbv``,
+    frames gathered into ``X``/``Y``; returns the block's (rows, cols). A short last block
+    repeats its last pair."""
+    npairs = pa.shape[0]
+    n = 0
+    m = 0
+    for ln in range(LANES):
+        p = min(blk * LANES + ln, npairs - 1)
+        ia[ln] = pa[p]
+        ib[ln] = pb[p]
+        na[ln] = lens[pa[p]]
+        nbv[ln] = lens[pb[p]]
+        n = max(n, na[ln])
+        m = max(m, nbv[ln])
+    _gather(F, offs, lens, ia, X, dim)
+    _gather(F, offs, lens, ib, Y, dim)
+    return n, m
+
+
 # ------------------------------------------------------------- generated per-layout kernels
 #
 # The cost row is fused per frame layout: one lane loop evaluates every term of the frame
@@ -545,7 +566,7 @@ import numpy as np
 
 from finevla_pipeline.dedupe.dtw import (
     LANES, _FC0, _FC1, _FD0, _FD1, _FL0, _FL1, _NF, _U0, _U1, _UR, _UW,
-    _gather, _zeros64, _sqrt, _wide_vectors, acos_poly, make_cost_vec, make_row_ir)
+    _load_block, _zeros64, _sqrt, _wide_vectors, acos_poly, make_cost_vec, make_row_ir)
 
 _cost_vec = make_cost_vec({terms!r}) if {fast!r} else None
 _row_ir = make_row_ir({terms!r}) if {fast!r} else None
@@ -617,18 +638,7 @@ def run_blocks(F, offs, lens, pa, pb, b0, b1, outD, outL):
     nbv = np.empty(LANES, np.int64)
     npairs = pa.shape[0]
     for blk in range(b0, b1):
-        n = 0
-        m = 0
-        for ln in range(LANES):
-            p = min(blk * LANES + ln, npairs - 1)  # a short last block repeats its last pair
-            ia[ln] = pa[p]
-            ib[ln] = pb[p]
-            na[ln] = lens[pa[p]]
-            nbv[ln] = lens[pb[p]]
-            n = max(n, na[ln])
-            m = max(m, nbv[ln])
-        _gather(F, offs, lens, ia, X, dim)
-        _gather(F, offs, lens, ib, Y, dim)
+        n, m = _load_block(F, offs, lens, pa, pb, blk, ia, ib, na, nbv, X, Y, dim)
         for j in range(m + 1):  # row -1: D(-1,-1) = 0, D(-1, j) = inf
             for ln in range(LANES):
                 B[j * _NF * LANES + ln] = np.inf
@@ -725,18 +735,7 @@ def run_blocks(F, offs, lens, pa, pb, b0, b1, outD, outL):
     npairs = pa.shape[0]
     tile = {tile}
     for blk in range(b0, b1):
-        n = 0
-        m = 0
-        for ln in range(LANES):
-            p = min(blk * LANES + ln, npairs - 1)  # a short last block repeats its last pair
-            ia[ln] = pa[p]
-            ib[ln] = pb[p]
-            na[ln] = lens[pa[p]]
-            nbv[ln] = lens[pb[p]]
-            n = max(n, na[ln])
-            m = max(m, nbv[ln])
-        _gather(F, offs, lens, ia, X, dim)
-        _gather(F, offs, lens, ib, Y, dim)
+        n, m = _load_block(F, offs, lens, pa, pb, blk, ia, ib, na, nbv, X, Y, dim)
         for i in range(n):  # column -1: D = inf, L = 0
             for ln in range(LANES):
                 E[2 * i * LANES + ln] = np.inf
