@@ -11,12 +11,14 @@ Bodies are thin: the work is in ``finevla_pipeline.dedupe``.
 
 
 import base64
+from pathlib import Path
 
 import dagster as dg
 import numpy as np
 import polars as pl
 
 from finevla_pipeline.assets.common import FineVLAResource, md_preview, source_partitions, timed
+from finevla_pipeline.config import Config, SourceConfig
 from finevla_pipeline.dedupe.matrices import (
     cluster_tasks,
     compute_task_matrices,
@@ -24,21 +26,33 @@ from finevla_pipeline.dedupe.matrices import (
     write_matrices,
 )
 from finevla_pipeline.dedupe.plots import write_cluster_figure
-from finevla_pipeline.storage import write_parquet
+from finevla_pipeline.storage import DataRoot, write_parquet
 
 REPS_COLUMNS = ["episode_id", "episode_index", "task", "task_id", "cluster", "cluster_index",
                 "rank", "medoid_distance", "quality", "is_representative", "cluster_size",
                 "nearest_rep_id", "dist_to_rep"]
 
 
-def _canonical(finevla: FineVLAResource, source: str) -> tuple[pl.DataFrame, pl.DataFrame]:
-    root = finevla.root()
-    fp, ep = root.canonical_frames(source), root.canonical_episodes(source)
-    for p in (fp, ep):
-        if not p.is_file():
-            raise FileNotFoundError(f"{p}: not found; materialize canonical_episodes for "
-                                    f"partition {source!r} first")
-    return pl.read_parquet(fp), pl.read_parquet(ep)
+def _partition(context: dg.AssetExecutionContext, finevla: FineVLAResource
+               ) -> tuple[Config, DataRoot, SourceConfig]:
+    """The config, the data root and the partition's source."""
+    cfg = finevla.config()
+    return cfg, finevla.root(), cfg.source(context.partition_key)
+
+
+def _require(path: Path, hint: str) -> Path:
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: not found; materialize {hint} first")
+    return path
+
+
+def _canonical(root: DataRoot, source: str, frames: bool = True
+               ) -> tuple[pl.DataFrame | None, pl.DataFrame]:
+    """Canonical frames (None unless ``frames``) and episodes; both files must exist."""
+    hint = f"canonical_episodes for partition {source!r}"
+    fp = _require(root.canonical_frames(source), hint)
+    ep = _require(root.canonical_episodes(source), hint)
+    return (pl.read_parquet(fp) if frames else None), pl.read_parquet(ep)
 
 
 @dg.asset(partitions_def=source_partitions, group_name="dedupe", kinds={"numba", "numpy"},
@@ -48,9 +62,8 @@ def _canonical(finevla: FineVLAResource, source: str) -> tuple[pl.DataFrame, pl.
           description="Path-length-normalised DTW matrix per task (SPEC §3).")
 def dtw_distances(context: dg.AssetExecutionContext, finevla: FineVLAResource
                   ) -> dg.MaterializeResult:
-    cfg, root = finevla.config(), finevla.root()
-    src = cfg.source(context.partition_key)
-    frames, episodes = _canonical(finevla, src.name)
+    cfg, root, src = _partition(context, finevla)
+    frames, episodes = _canonical(root, src.name)
     with timed() as t:
         mats = compute_task_matrices(frames, episodes, cfg.field_map(src), cfg.dtw,
                                      log=context.log.info)
@@ -85,9 +98,8 @@ def _figure_md(paths: list[tuple[str, str]]) -> dg.MetadataValue:
           description="Average-linkage clusters per task, k at the largest relative gap.")
 def trajectory_clusters(context: dg.AssetExecutionContext, finevla: FineVLAResource
                         ) -> dg.MaterializeResult:
-    cfg, root = finevla.config(), finevla.root()
-    src = cfg.source(context.partition_key)
-    _, episodes = _canonical(finevla, src.name)
+    cfg, root, src = _partition(context, finevla)
+    _, episodes = _canonical(root, src.name, frames=False)  # the frames are not needed here
     mats = read_matrices(root.dtw_dir(src.name))
     with timed() as t:
         members, summary = cluster_tasks(mats, episodes)
@@ -125,11 +137,8 @@ def trajectory_clusters(context: dg.AssetExecutionContext, finevla: FineVLAResou
           description="2-3 representatives per cluster (1 for a singleton), ranked.")
 def representatives(context: dg.AssetExecutionContext, finevla: FineVLAResource
                     ) -> dg.MaterializeResult:
-    cfg, root = finevla.config(), finevla.root()
-    src = cfg.source(context.partition_key)
-    cpath = root.clusters(src.name)
-    if not cpath.is_file():
-        raise FileNotFoundError(f"{cpath}: not found; materialize trajectory_clusters first")
+    _, root, src = _partition(context, finevla)
+    cpath = _require(root.clusters(src.name), "trajectory_clusters")
     with timed() as t:
         members = pl.read_parquet(cpath)
         reps = members.select(REPS_COLUMNS).sort("task_id", "cluster_index", "rank")
