@@ -572,16 +572,6 @@ _cost_vec = make_cost_vec({terms!r}) if {fast!r} else None
 _row_ir = make_row_ir({terms!r}) if {fast!r} else None
 
 
-@nb.njit(cache=True, nogil=True)
-def cost_row(X, Y, B, xi, m, dim, cn):
-    _wide_vectors()
-    w = _UW
-    for j in range(_U0, m):
-        r = j * _UR
-        yo = j * dim * _UW
-{cost}
-
-
 {defs}"""
 
 
@@ -665,6 +655,16 @@ def run_blocks(F, offs, lens, pa, pb, b0, b1, outD, outL):
 """
 
 _ROW_EXACT = """\
+@nb.njit(cache=True, nogil=True)
+def cost_row(X, Y, B, xi, m, dim, cn):
+    _wide_vectors()
+    w = _UW
+    for j in range(_U0, m):
+        r = j * _UR
+        yo = j * dim * _UW
+{cost}
+
+
 @nb.njit(cache=True, nogil=True)
 def row(X, Y, B, xi, m, dim, pd, pl, cd, cl, cc, cn):
     _wide_vectors()
@@ -774,18 +774,12 @@ def _tile(dim: int) -> int:
     return int(min(64, max(8, 32768 // (_NF * LANES * 8 + LANES * 8 * dim))))
 
 
-def _cost_block(terms: list[tuple[int, int, int, float]], sqrt: str) -> str:
-    """Source of the cost-row block inside the column loop: stores ``B[r + cn + ln] = c``."""
-    if sqrt == "ieee":
-        ind = " " * 8
-        return (f"{ind}for ln in range(_UW):\n{_cost_body_exact(terms)}\n"
-                f"{ind}    B[r + cn + ln] = c")
-    return _cost_body_fast(terms)
-
-
-def _cost_body_fast(terms: list[tuple[int, int, int, float]]) -> str:
-    """Fast-path cost block: one call of the generated vector-IR intrinsic (``make_cost_vec``)."""
-    return " " * 8 + "_cost_vec(X, Y, B, xi, yo, r + cn)"
+def _cost_block(terms: list[tuple[int, int, int, float]]) -> str:
+    """Source of the bit-exact cost block inside a column loop: stores ``B[r + cn + ln] = c``
+    (the fast path's cost is the vector IR of ``make_cost_vec``/``make_row_ir``)."""
+    ind = " " * 8
+    return (f"{ind}for ln in range(_UW):\n{_cost_body_exact(terms)}\n"
+            f"{ind}    B[r + cn + ln] = c")
 
 
 def _cache_dir() -> Path:
@@ -806,13 +800,13 @@ def _kernel(cost: FrameCost):
     mode = "fast" if cost.sqrt == "fast" and T_QUAT_LIBM not in kinds else "ieee"
     key = (tuple(terms), mode)
     if key not in _KERNELS:
-        src = _KERNEL_TEMPLATE.format(terms=terms, cost=_cost_block(terms, mode),
+        src = _KERNEL_TEMPLATE.format(terms=terms,
                                       dtw_hash=_DTW_HASH, fast=mode == "fast",
                                       variant=f"wide={_WIDE} rsqrt14={_HAS_RSQRT14} "
                                               f"l2sqrt={_L2SQ}",
                                       defs=_FAST_DEFS.format(tile=_tile(cost.dim))
                                       if mode == "fast" else
-                                      _ROW_EXACT.format(cost=_cost_block(terms, mode))
+                                      _ROW_EXACT.format(cost=_cost_block(terms))
                                       + _RUN_EXACT)
         digest = hashlib.sha256((src + str(LANES)).encode()).hexdigest()[:16]
         path = _cache_dir() / f"k_{digest}.py"
