@@ -25,7 +25,6 @@ from finevla_pipeline.dedupe.matrices import (
     read_matrices,
     write_matrices,
 )
-from finevla_pipeline.dedupe.plots import write_cluster_figure
 from finevla_pipeline.storage import DataRoot, write_parquet
 
 REPS_COLUMNS = ["episode_id", "episode_index", "task", "task_id", "cluster", "cluster_index",
@@ -98,6 +97,9 @@ def _figure_md(paths: list[tuple[str, str]]) -> dg.MetadataValue:
           description="Average-linkage clusters per task, k at the largest relative gap.")
 def trajectory_clusters(context: dg.AssetExecutionContext, finevla: FineVLAResource
                         ) -> dg.MaterializeResult:
+    # matplotlib + scikit-learn take ~1.5 s to import: only this asset needs them
+    from finevla_pipeline.dedupe.plots import write_cluster_figure
+
     cfg, root, src = _partition(context, finevla)
     _, episodes = _canonical(root, src.name, frames=False)  # the frames are not needed here
     mats = read_matrices(root.dtw_dir(src.name))
