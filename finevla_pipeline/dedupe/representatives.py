@@ -73,6 +73,7 @@ def member_table(task: str, task_id: str, episode_ids: list[str], M: np.ndarray,
         score = 0.5 * dmed / scale + 0.5 * (1.0 - quality[members])
         order = members[np.lexsort((members, score))]
         reps = order[:n_representatives(len(members), large_from)]
+        rep_set = set(reps.tolist())
         rank = {int(m): r for r, m in enumerate(order)}
         near = {int(m): int(reps[int(np.argmin(M[m, reps]))]) for m in members}
         radius = max(float(M[m, near[int(m)]]) for m in members)
@@ -84,7 +85,7 @@ def member_table(task: str, task_id: str, episode_ids: list[str], M: np.ndarray,
                 "cluster_index": c, "cluster_size": len(members), "k": clustering.k,
                 "medoid_episode_id": episode_ids[med], "medoid_distance": float(M[m, med]),
                 "quality": float(quality[m]), "rank": rank[m],
-                "is_representative": m in set(reps.tolist()),
+                "is_representative": m in rep_set,
                 "rep_episode_ids": [episode_ids[r] for r in reps],
                 "rep_distances": [float(M[m, r]) for r in reps],
                 "nearest_rep_id": episode_ids[near[m]], "dist_to_rep": float(M[m, near[m]]),
