@@ -24,7 +24,7 @@ def annotation_drafts(context: dg.AssetExecutionContext, finevla: FineVLAResourc
                       ) -> dg.MaterializeResult:
     from finevla_pipeline.annotate.pipeline import build_drafts
 
-    cfg, root = finevla.config(), finevla.root()
+    cfg, root = finevla.config_and_root()
     src = cfg.source(context.partition_key)
     with timed() as t:
         df, summary = build_drafts(cfg, src)

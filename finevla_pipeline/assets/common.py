@@ -44,6 +44,11 @@ class FineVLAResource(dg.ConfigurableResource):
     def root(self) -> DataRoot:
         return DataRoot(self.config().root)
 
+    def config_and_root(self) -> tuple[Config, DataRoot]:
+        """Both from one load of the config file (``root()`` alone loads it again)."""
+        cfg = self.config()
+        return cfg, DataRoot(cfg.root)
+
 
 @contextmanager
 def timed() -> Iterator[dict[str, float]]:

@@ -35,8 +35,8 @@ REPS_COLUMNS = ["episode_id", "episode_index", "task", "task_id", "cluster", "cl
 def _partition(context: dg.AssetExecutionContext, finevla: FineVLAResource
                ) -> tuple[Config, DataRoot, SourceConfig]:
     """The config, the data root and the partition's source."""
-    cfg = finevla.config()
-    return cfg, finevla.root(), cfg.source(context.partition_key)
+    cfg, root = finevla.config_and_root()
+    return cfg, root, cfg.source(context.partition_key)
 
 
 def _require(path: Path, hint: str) -> Path:

@@ -34,7 +34,7 @@ def raw_episodes(context: dg.AssetExecutionContext, finevla: FineVLAResource
     from finevla_pipeline.sources import prepare_source
     from finevla_pipeline.sources.lerobot import build_index
 
-    cfg, root = finevla.config(), finevla.root()
+    cfg, root = finevla.config_and_root()
     src = cfg.source(context.partition_key)
     with timed() as t:
         dataset_dir = prepare_source(cfg, src, root)
@@ -77,7 +77,7 @@ def canonical_episodes(context: dg.AssetExecutionContext, finevla: FineVLAResour
     from finevla_pipeline.canonical.pipeline import canonicalize_source
     from finevla_pipeline.dedupe.consistency import consistency_gate
 
-    cfg, root = finevla.config(), finevla.root()
+    cfg, root = finevla.config_and_root()
     src = cfg.source(context.partition_key)
     index_path = root.raw_index(src.name)
     if not index_path.is_file():

@@ -15,7 +15,7 @@ from finevla_pipeline.assets.common import (
     timed,
 )
 from finevla_pipeline.review import service
-from finevla_pipeline.storage import atomic_dir, write_parquet
+from finevla_pipeline.storage import DataRoot, atomic_dir, write_parquet
 
 # upstream assets of the annotation and dedupe stages (drafts/<s>.parquet, clusters/<s>.parquet)
 UPSTREAM = [dg.AssetKey("annotation_drafts"), dg.AssetKey("trajectory_clusters")]
@@ -45,7 +45,7 @@ def verified_annotations(context: dg.AssetExecutionContext, finevla: FineVLAReso
     src = cfg.source(context.partition_key)
     with service.store_session(cfg) as store, timed() as t:
         df = service.build_verified(store, cfg, src)
-        path = write_parquet(df, finevla.root().verified(src.name))
+        path = write_parquet(df, DataRoot(cfg.root).verified(src.name))
     return dg.MaterializeResult(metadata={
         "path": dg.MetadataValue.path(str(path)), "rows": df.height, "seconds": t["seconds"], "by_provenance": dg.MetadataValue.json(
             counts_by(df, "provenance")),
@@ -76,7 +76,7 @@ def fg_lerobot_dataset(context: dg.AssetExecutionContext, finevla: FineVLAResour
 
     cfg = finevla.config()
     src = cfg.source(context.partition_key)
-    vpath = finevla.root().verified(src.name)
+    vpath = DataRoot(cfg.root).verified(src.name)
     if not vpath.is_file():
         raise FileNotFoundError(f"{vpath}: not found; materialize verified_annotations for "
                                 f"partition {src.name!r} first")
