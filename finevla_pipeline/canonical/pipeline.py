@@ -1,7 +1,7 @@
 """One source end to end: raw vectors -> canonical frames -> video gate -> two tables.
 
 :func:`canonicalize_source` returns ``(frames_df, episodes_df)`` as described in
-README.md ("Output layout"). Every raw episode of the index appears exactly once in ``episodes_df``,
+docs/ingest.md ("Output layout"). Every raw episode of the index appears exactly once in ``episodes_df``,
 kept or rejected with a reason; only kept episodes have rows in ``frames_df``. Output order is
 deterministic (sorted by episode_index, then frame_index).
 

@@ -17,7 +17,7 @@ pads little; sequences are gathered into structure-of-arrays blocks ``X[t, d, la
   FMAs in the cost terms, square roots as a ``vrsqrt14pd`` seed plus Newton steps on the
   FMA ports (arccos radicand: one step, rel. error < 6e-9; L2 norms: to ~1 ulp) shared with
   the divider's IEEE ``vsqrtpd``. Results match the float64 reference to ~1e-15 relative
-  (Euclidean/L2 terms) and < 4e-8 rad per cell in the rotation term (see README.md, "Speed").
+  (Euclidean/L2 terms) and < 4e-8 rad per cell in the rotation term (see docs/dedupe.md, "Speed").
 - ``"ieee"``: numba lane loops with no ``fastmath`` and IEEE square roots, bit-identical to
   the float64 reference (tests/dedupe/dedupe_reference.py). No reassociation on the
   loop-carried min chain in either path (it put FMAs on the chain and was 3x slower).

@@ -103,7 +103,7 @@ PICK_PLACE_PRIMS = ["approach", "approach", "grasp", "lift", "move", "place", "r
 
 def to_frames(sig: EpisodeSignals, episode_index: int, source="synth",
               joint_only=False) -> pl.DataFrame:
-    """Canonical frames.parquet rows (the format of README.md, "Output layout") for one synthetic episode."""
+    """Canonical frames.parquet rows (the format of docs/ingest.md, "Output layout") for one synthetic episode."""
     n = len(sig.timestamps)
     cols: dict[str, object] = {
         "episode_id": [f"{source}/{episode_index}"] * n,

@@ -1,4 +1,4 @@
-"""Synthetic canonical tables (the format of README.md, "Output layout") with planted execution strategies, and the
+"""Synthetic canonical tables (the format of docs/ingest.md, "Output layout") with planted execution strategies, and the
 real G1 v2.1 recordings turned into canonical tables directly (26 absolute joints)."""
 
 from __future__ import annotations

@@ -38,7 +38,7 @@ def _review_helpers():
 
 
 def lerobot_train_cmd(dataset_root: Path, repo_id: str, output_dir: Path) -> list[str]:
-    """The command documented in README (Human verification > Export), shrunk for a test."""
+    """The command documented in docs/review.md (Export), shrunk for a test."""
     exe = Path(sys.executable).with_name("lerobot-train")
     return [str(exe),
             f"--dataset.repo_id={repo_id}", f"--dataset.root={dataset_root}",

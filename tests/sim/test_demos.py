@@ -1,7 +1,7 @@
 """Scripted demos succeed and the factor detectors agree with the scripted labels.
 
 Small on purpose (one demo per variant plus a forced retry); the >= 95 % figure per variant
-is measured by ``finevla sim success --episodes 40`` (see README.md, "Sim suite").
+is measured by ``finevla sim success --episodes 40`` (see docs/sim.md).
 """
 
 from __future__ import annotations
