@@ -29,16 +29,21 @@ def _collect(attr: str) -> list:
     return out
 
 
+# Groups whose assets are not partitioned per source (ratio, ratio x head, model, fan-in):
+# the per-source jobs leave them out; each has its own job or is materialized by selection.
+NON_SOURCE_GROUPS = ("train", "evaluate", "bench", "report")
+SOURCE_ASSETS = dg.AssetSelection.all() - dg.AssetSelection.groups(*NON_SOURCE_GROUPS)
+
 # The main job: every stage for one source partition (``make demo`` runs it per source).
 finevla_main = dg.define_asset_job(
-    "finevla_main", selection=dg.AssetSelection.all(), partitions_def=source_partitions,
+    "finevla_main", selection=SOURCE_ASSETS, partitions_def=source_partitions,
     description="raw ingest -> canonical -> DTW -> clusters -> representatives -> drafts "
                 "-> review queue -> verified FG -> LeRobot export, for one source.")
 
 # Beyond one machine: the same stages with Dagster's dask or k8s executor; run configs in
 # workflows/ (one run per source partition, dtw_distances takes a whole node).
 finevla_dask = dg.define_asset_job(
-    "finevla_dask", selection=dg.AssetSelection.all(), partitions_def=source_partitions,
+    "finevla_dask", selection=SOURCE_ASSETS, partitions_def=source_partitions,
     executor_def=dask_executor, description="finevla_main on a Dask cluster (dagster-dask).")
 dedupe_dask = dg.define_asset_job(
     "dedupe_dask", selection=dg.AssetSelection.groups("dedupe"),
