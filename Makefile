@@ -75,6 +75,7 @@ bench: setup
 
 lint: python-env
 	$(VENV)/bin/ruff check finevla_pipeline finevla_policy tests benchmarks
+	$(VENV)/bin/lint-imports
 
 clean:
 	rm -rf $(DATA_ROOT)

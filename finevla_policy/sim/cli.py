@@ -66,7 +66,7 @@ def _list() -> int:
 
 
 def _generate(a) -> int:
-    from finevla_pipeline.config import SimSpec
+    from finevla_policy.sim.spec import GenerationSpec as SimSpec
     from finevla_policy.sim.dataset import MANIFEST, generate_dataset
 
     cams = [] if a.cameras in ([], ["none"]) else list(a.cameras)

@@ -53,7 +53,7 @@ def plan_episodes(spec) -> list[EpisodePlan]:
 
 
 def spec_hash(spec, source: str) -> str:
-    from finevla_pipeline.storage import content_hash
+    from finevla_policy.storage import content_hash
 
     return content_hash("finevla-sim", GENERATOR_VERSION, source, spec.model_dump(mode="json"))
 
@@ -70,7 +70,7 @@ def cached(out_dir: Path, digest: str) -> bool:
 
 def generate_dataset(spec, out_dir: Path, *, source: str = "sim", progress: bool = True) -> Path:
     """Generate (or reuse) the dataset of a ``format: maniskill`` source. Returns ``out_dir``."""
-    from finevla_pipeline.storage import atomic_dir, write_json
+    from finevla_policy.storage import atomic_dir, write_json
 
     out_dir = Path(out_dir)
     digest = spec_hash(spec, source)
