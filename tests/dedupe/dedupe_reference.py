@@ -4,7 +4,7 @@ Full (T+1)×(U+1) cumulative matrix, then a backtrack from the last cell choosin
 predecessor with the smallest cumulative cost (ties: diagonal, then (i-1, j), then (i, j-1)).
 The frame cost is evaluated with the same float64 operations in the same order as the
 bit-exact kernel (``FrameCost(sqrt="ieee")``: sums in dim order from 0.0; mean as sum times
-1/width; polynomial arccos with the same coefficients), so its results are bit-identical;
+1/width; the half-chord rotation term with the same polynomial), so its results are bit-identical;
 the default fast kernel matches within the tolerances in tests/dedupe/test_dedupe_dtw.py.
 """
 
@@ -24,6 +24,26 @@ def acos_poly_ref(a: float) -> float:
     return math.sqrt(1.0 - a) * p
 
 
+def acos_half_chord_ref(r: float) -> float:
+    """arccos(1 - r) as sqrt(r) * P(1 - r), the kernels' polynomial."""
+    a = 1.0 - r
+    p = ACOS_COEFFS[7]
+    for c in ACOS_COEFFS[6::-1]:
+        p = p * a + c
+    return math.sqrt(r) * p
+
+
+def half_chord_ref(x: np.ndarray, y: np.ndarray, st: int) -> float:
+    """r = min(||y - x||^2, ||y + x||^2) / 2, clipped to 1 (= 1 - |<x, y>| for unit quats)."""
+    m = p = 0.0
+    for d in range(st, st + 4):
+        e = float(y[d]) - float(x[d])
+        m = m + e * e
+        e = float(y[d]) + float(x[d])
+        p = p + e * e
+    return min(min(m, p) * 0.5, 1.0)
+
+
 def frame_cost_ref(x: np.ndarray, y: np.ndarray, cost: FrameCost) -> float:
     c = 0.0
     for kind, st, wd, wt in zip(*cost.terms, strict=True):
@@ -40,11 +60,9 @@ def frame_cost_ref(x: np.ndarray, y: np.ndarray, cost: FrameCost) -> float:
                 s = s + abs(float(y[d]) - float(x[d]))
             c = c + wt * (s * (1.0 / float(wd)))
         else:
-            q = 0.0
-            for d in range(st, st + 4):
-                q = q + float(x[d]) * float(y[d])
-            a = min(abs(q), 1.0)
-            c = c + wt * (2.0 * (acos_poly_ref(a) if kind == T_QUAT else math.acos(a)))
+            r = half_chord_ref(x, y, st)
+            c = c + (wt * 2.0 * acos_half_chord_ref(r) if kind == T_QUAT
+                     else wt * 4.0 * math.asin(math.sqrt(r * 0.5)))
     return c
 
 

@@ -104,9 +104,48 @@ def test_identical_sequences_diagonal_path(sqrt: str) -> None:
     rng = np.random.default_rng(4)
     y = _seq(rng, 9, COSTS["eef"])
     assert dtw(y, y, FrameCost.euclidean(8, sqrt=sqrt)) == (0.0, 9)  # sqrt(0) is exactly 0
-    # |q·q| of a unit quaternion rounds to 1 - ulp at worst: arccos ~ sqrt(2.2e-16) per cell
-    d, L = dtw(y, y, FrameCost.eef(sqrt=sqrt))
-    assert L == 9 and 0.0 <= d <= 9 * 2 * 3e-8
+    # the half-chord rotation term: identical quaternions cost exactly 0 (the dot form
+    # |q·q| rounds to 1 - ulp and cost ~1e-8 per frame, which the cut read as a gap)
+    assert dtw(y, y, FrameCost.eef(sqrt=sqrt)) == (0.0, 9)
+
+
+@pytest.mark.parametrize("name", sorted(COSTS))
+def test_identical_and_sign_flipped_quaternions_cost_exactly_zero(name: str) -> None:
+    """Every mode (fast/ieee, poly/libm, 256/512-bit): a sequence against itself, and
+    against itself with every quaternion negated (the same rotation), is exactly 0, and so is
+    every duplicate pair in a matrix."""
+    cost = COSTS[name]
+    rng = np.random.default_rng(21)
+    y = _seq(rng, 13, cost)
+    flipped = y.copy()
+    for s in cost.slices:
+        if s.kind == "eef":
+            flipped[:, s.start + 3:s.start + 7] *= -1.0
+    assert dtw(y, y, cost)[0] == 0.0
+    assert dtw(y, flipped, cost)[0] == 0.0
+    seqs = [_seq(rng, int(rng.integers(4, 12)), cost) for _ in range(5)]
+    M = distance_matrix(seqs + [seqs[2].copy(), seqs[2].copy()], cost)
+    assert M[2, 5] == M[2, 6] == M[5, 6] == 0.0
+    narrow = FrameCost(cost.slices, w_pos=cost.w_pos, w_rot=cost.w_rot, w_grip=cost.w_grip,
+                       acos=cost.acos, sqrt=cost.sqrt, vector_bits=256)
+    assert dtw(y, flipped, narrow)[0] == 0.0
+
+
+def test_half_chord_keeps_the_dot_form_values() -> None:
+    """Off the duplicates, the rotation term equals today's 2·arccos(|q_x·q_y|) to within
+    the fast path's stated per-cell tolerance (and libm to ~1e-12)."""
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        qa, qb = rng.normal(size=4), rng.normal(size=4)
+        qa /= np.linalg.norm(qa)
+        qb = qa + rng.normal(scale=10.0 ** rng.uniform(-6, 0), size=4)
+        qb /= np.linalg.norm(qb)
+        x = np.concatenate([[0, 0, 0], qa, [0]])[None]
+        y = np.concatenate([[0, 0, 0], qb, [0]])[None]
+        dot_form = 2.0 * math.acos(min(abs(float(qa @ qb)), 1.0))
+        for name in ("eef", "eef_ieee"):
+            assert abs(dtw(x, y, COSTS[name])[0] - dot_form) < ROT_CELL_TOL + 5e-8
+        assert abs(dtw(x, y, COSTS["eef_libm"])[0] - dot_form) < 1e-7
 
 
 def test_fast_sqrt_accuracy() -> None:

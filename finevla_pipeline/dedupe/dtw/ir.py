@@ -1,0 +1,333 @@
+"""LLVM IR emitters of the fast DTW path: vector square roots, the fused frame cost of one
+column (``_emit_cost``) and the row-recursion column loop (``make_row_ir``), as numba
+intrinsics. Vector width and the L2 square-root policy come from the ``FrameCost``."""
+
+from __future__ import annotations
+
+from llvmlite import ir
+from numba.core import cgutils, types
+from numba.extending import intrinsic
+
+from finevla_pipeline.dedupe.dtw.cost import (
+    _A0,
+    _A1,
+    _A2,
+    _A3,
+    _A4,
+    _A5,
+    _A6,
+    _A7,
+    HAS_AVX512F,
+    HAS_RSQRT14,
+    LANES,
+    T_L2,
+    T_MEANABS,
+    T_QUAT,
+)
+from finevla_pipeline.dedupe.dtw.lanes import _NF
+
+_TINY = 1e-300  # rsqrt seed argument floor: sqrt(0) stays exactly 0 (x * finite seed)
+
+
+_VW = 8 if HAS_AVX512F else 4  # default float64 lanes per vector (tests, _fsqrt_lanes)
+
+
+def _mark_wide(builder) -> None:
+    attrs = builder.function.attributes
+    set.add(attrs, '"prefer-vector-width"="512"')
+    set.add(attrs, '"min-legal-vector-width"="512"')
+
+
+@intrinsic
+def wide_vectors_512(typingctx):
+    """Marks the calling function ``"prefer-vector-width"="512"`` (and 512-bit vectors
+    legal): LLVM's x86 tuning prefers 256 bits process-wide, but the attribute is read per
+    function, so only these DTW kernels use zmm registers (``FrameCost.vector_lanes == 8``)."""
+
+    def codegen(context, builder, signature, args):
+        _mark_wide(builder)
+        return context.get_dummy_value()
+
+    return types.none(), codegen
+
+
+@intrinsic
+def wide_vectors_off(typingctx):
+    """The 256-bit twin of ``wide_vectors_512``: leaves LLVM's default vector width."""
+
+    def codegen(context, builder, signature, args):
+        return context.get_dummy_value()
+
+    return types.none(), codegen
+
+
+def _ieee_vsqrt(builder, x, vt):
+    fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(vt, [vt]),
+                                        f"llvm.sqrt.v{vt.count}f64")
+    return builder.call(fn, [x])
+
+
+def _rsqrt_newton(builder, x, vt):
+    """The shared start of the fast square roots: the ``vrsqrt14pd`` seed ``r`` of
+    ``max(x, tiny)``, ``s = x·r``, ``h = r/2`` and the Newton residual ``e = 0.5 − s·h``.
+    Returns ``(fma, s, h, e)``."""
+    n = vt.count
+    fma = cgutils.get_or_insert_function(builder.module, ir.FunctionType(vt, [vt, vt, vt]),
+                                         f"llvm.fma.v{n}f64")
+    rsq = cgutils.get_or_insert_function(
+        builder.module, ir.FunctionType(vt, [vt, vt, ir.IntType(8)]),
+        f"llvm.x86.avx512.rsqrt14.pd.{64 * n}")
+
+    def splat(v):
+        return ir.Constant(vt, [ir.Constant(ir.DoubleType(), v)] * n)
+
+    half, tiny = splat(0.5), splat(_TINY)
+    xs = builder.select(builder.fcmp_ordered(">", x, tiny), x, tiny)
+    r = builder.call(rsq, [xs, splat(0.0), ir.Constant(ir.IntType(8), 0xFF)])
+    sq = builder.fmul(x, r)  # x = 0 -> 0
+    h = builder.fmul(half, r)
+    e = builder.call(fma, [builder.fneg(sq), h, half])  # 0.5 - s*h
+    return fma, sq, h, e
+
+
+def _vsqrt_ir(builder, x, vt):
+    """IR of the fast sqrt of a ``<4 x double>`` ``x >= 0``: ``vrsqrt14pd`` seed (relative
+    error < 2⁻¹⁴), one coupled Newton–Raphson (Goldschmidt) step for ``s ≈ √x`` and
+    ``h ≈ 1/(2√x)``, then the residual correction ``s += (x − s²)·h`` (all FMA). Within 1 ulp
+    of the IEEE sqrt (max relative error 2.2e-16 measured on 10⁵ values over 60 decades;
+    0 stays exactly 0; an ``x`` below 1e-300 gives a value in [0, 1e-150]). Without
+    AVX-512VL: the IEEE ``llvm.sqrt`` of the vector."""
+    if not HAS_RSQRT14:
+        return _ieee_vsqrt(builder, x, vt)
+    fma, sq, h, e = _rsqrt_newton(builder, x, vt)
+    sq = builder.call(fma, [sq, e, sq])
+    h = builder.call(fma, [h, e, h])
+    d = builder.call(fma, [builder.fneg(sq), sq, x])  # x - s*s, exact
+    return builder.call(fma, [d, h, sq])
+
+
+def _lane_ptr(builder, data, off, k, vt):
+    return builder.bitcast(builder.gep(data, [builder.add(off, ir.Constant(off.type, k))]),
+                           vt.as_pointer())
+
+
+@intrinsic
+def _fsqrt_lanes(typingctx, arr, off):
+    """In place ``arr[off:off+LANES] = fast_sqrt(arr[off:off+LANES])`` (see ``_vsqrt_ir``)."""
+    if not (isinstance(arr, types.Array) and arr.dtype == types.float64
+            and isinstance(off, types.Integer)):
+        return None
+
+    def codegen(context, builder, signature, args):
+        ary = context.make_array(signature.args[0])(context, builder, value=args[0])
+        vt = ir.VectorType(ir.DoubleType(), _VW)
+        off_v = builder.zext(args[1], ir.IntType(64)) if args[1].type.width < 64 else args[1]
+        for k in range(0, LANES, _VW):
+            ptr = _lane_ptr(builder, ary.data, off_v, k, vt)
+            builder.store(_vsqrt_ir(builder, builder.load(ptr, align=8), vt), ptr, align=8)
+        return context.get_dummy_value()
+
+    return types.none(arr, off), codegen
+
+
+def _vsqrt_lo_ir(builder, x, vt):
+    """Cheaper fast sqrt for the arccos radicand ``1 − a``: ``vrsqrt14pd`` seed and one
+    Newton–Raphson step for ``√x`` only; relative error < 6e-9, i.e. < 1e-8 rad on the
+    arccos (whose polynomial alone errs by up to 2.2e-8 rad)."""
+    if not HAS_RSQRT14:
+        return _ieee_vsqrt(builder, x, vt)
+    fma, sq, _h, e = _rsqrt_newton(builder, x, vt)
+    return builder.call(fma, [sq, e, sq])
+
+
+def _emit_cost(builder, terms, dX, dY, dB, xi_v, yo_v, off_v, xcache=None, *, vw=_VW,
+               policy="auto"):
+    """Vector IR of the frame costs of one column's ``LANES`` lanes:
+    ``B[off + ln] = Σ_terms term(X[xi + d·W + ln], Y[yo + d·W + ln])`` (fast path: FMAs,
+    the arccos weight folded into the polynomial, ``_vsqrt_ir`` for L2 norms,
+    ``_vsqrt_lo_ir`` for the arccos radicand). Terms: T_L2, T_MEANABS, T_QUAT (no libm)."""
+    vt = ir.VectorType(ir.DoubleType(), vw)
+    mod = builder.module
+    fma = cgutils.get_or_insert_function(mod, ir.FunctionType(vt, [vt, vt, vt]),
+                                         f"llvm.fma.v{vw}f64")
+    fabs = cgutils.get_or_insert_function(mod, ir.FunctionType(vt, [vt]),
+                                          f"llvm.fabs.v{vw}f64")
+
+    def splat(v):
+        return ir.Constant(vt, [ir.Constant(ir.DoubleType(), float(v))] * vw)
+
+    def ld(data, base, d, k):
+        if data is dX and xcache is not None and (d, k) in xcache:
+            return xcache[d, k]  # the row's x frame, loaded once before the column loop
+        return builder.load(_lane_ptr(builder, data, base, d * LANES + k, vt), align=8)
+
+    def add(c, a, b=None):
+        if b is None:
+            return a if c is None else builder.fadd(c, a)
+        return builder.fmul(a, b) if c is None else builder.call(fma, [a, b, c])
+
+    one = splat(1.0)
+    if policy == "auto":
+        policy = "ieee" if any(t[0] == T_QUAT for t in terms) else "alt"
+    for k in range(0, LANES, vw):
+        c = None
+        n_l2 = 0
+        for kind, st, wd, wt in terms:
+            if kind == T_L2:
+                acc = None
+                for d in range(st, st + wd):
+                    e = builder.fsub(ld(dY, yo_v, d, k), ld(dX, xi_v, d, k))
+                    acc = builder.fmul(e, e) if acc is None else builder.call(fma, [e, e, acc])
+                r = _l2_sqrt(builder, acc, vt, k // vw, n_l2, policy)
+                n_l2 += 1
+                c = add(c, r) if wt == 1.0 else add(c, splat(wt), r)
+            elif kind == T_MEANABS:
+                acc = None
+                for d in range(st, st + wd):
+                    e = builder.call(fabs, [builder.fsub(ld(dY, yo_v, d, k), ld(dX, xi_v, d, k))])
+                    acc = e if acc is None else builder.fadd(acc, e)
+                c = add(c, acc, splat(wt / wd))
+            elif kind == T_QUAT:
+                dm = dp = None  # ||y - x||^2 and ||y + x||^2: exactly 0 for q, -q
+                for d in range(st, st + 4):
+                    xa, ya = ld(dX, xi_v, d, k), ld(dY, yo_v, d, k)
+                    em, ep = builder.fsub(ya, xa), builder.fadd(ya, xa)
+                    dm = builder.fmul(em, em) if dm is None else builder.call(fma, [em, em, dm])
+                    dp = builder.fmul(ep, ep) if dp is None else builder.call(fma, [ep, ep, dp])
+                r = builder.fmul(builder.select(builder.fcmp_ordered("<", dm, dp), dm, dp),
+                                 splat(0.5))
+                r = builder.select(builder.fcmp_ordered("<", r, one), r, one)
+                a = builder.fsub(one, r)
+                w2 = 2.0 * wt
+                pv = splat(_A7 * w2)
+                for coef in (_A6, _A5, _A4, _A3, _A2, _A1, _A0):
+                    pv = builder.call(fma, [pv, a, splat(coef * w2)])
+                c = add(c, pv, _vsqrt_lo_ir(builder, r, vt))
+            else:
+                raise ValueError(f"fast DTW cost: unsupported term kind {kind}")
+        builder.store(c, _lane_ptr(builder, dB, off_v, k, vt), align=8)
+
+
+def _l2_sqrt(builder, x, vt, chunk, nth, policy):
+    """Square root of an L2 radicand: the divider's ``vsqrtpd`` (IEEE, one uop, but ~16
+    cycles per 512-bit vector) or ``_vsqrt_ir`` (Newton, ~11 uops on the two 512-bit FMA
+    ports). ``alt`` gives every other vector to each unit; measured best: ``ieee`` when the
+    layout has arccos terms (their Newton square root already loads the FMA ports), else
+    ``alt`` (``auto`` picks so)."""
+    use_ieee = (policy == "ieee" or (policy == "alt" and (chunk + nth) % 2 == 0)
+                or not HAS_RSQRT14)
+    if use_ieee:
+        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(vt, [vt]),
+                                            f"llvm.sqrt.v{vt.count}f64")
+        return builder.call(fn, [x])
+    return _vsqrt_ir(builder, x, vt)
+
+
+def _u64(builder, v):
+    return builder.zext(v, ir.IntType(64)) if v.type.width < 64 else v
+
+
+def make_cost_vec(terms: tuple[tuple[int, int, int, float], ...], vw: int = _VW,
+                  policy: str = "auto"):
+    """An intrinsic ``cost_vec(X, Y, B, xi, yo, off)``: ``_emit_cost`` for one column."""
+
+    @intrinsic
+    def cost_vec(typingctx, X, Y, B, xi, yo, off):
+        def codegen(context, builder, signature, args):
+            dX, dY, dB = (context.make_array(signature.args[k])(context, builder,
+                                                                value=args[k]).data
+                          for k in range(3))
+            _emit_cost(builder, terms, dX, dY, dB, *(_u64(builder, a) for a in args[3:6]),
+                       vw=vw, policy=policy)
+            return context.get_dummy_value()
+
+        return types.none(X, Y, B, xi, yo, off), codegen
+
+    return cost_vec
+
+
+def make_row_ir(terms: tuple[tuple[int, int, int, float], ...], vw: int = _VW,
+                policy: str = "auto"):
+    """An intrinsic ``row_ir(X, Y, B, xi, m, dim, pd, pl, cd, cl, cc, cn)``: one row of the
+    recursion (costs in field ``cc``) fused with the cost row of the next row (into ``cn``,
+    ``_emit_cost``), written as an IR loop over the columns whose left neighbour ``D(i, j−1)``,
+    ``L(i, j−1)`` stays in vector registers (a numba lane loop reloads it from the store of
+    the previous column: a store-forwarding round trip on the loop-carried chain)."""
+
+    @intrinsic
+    def row_ir(typingctx, X, Y, B, E, xi, eo, j0, j1, dim, pd, pl, cd, cl, cc, cn):
+        def codegen(context, builder, signature, args):
+            dX, dY, dB, dE = (context.make_array(signature.args[k])(context, builder,
+                                                                    value=args[k]).data
+                              for k in range(4))
+            xi_v, eo_v, j0_v, j1_v, dim_v, pd_v, pl_v, cd_v, cl_v, cc_v, cn_v = (
+                _u64(builder, a) for a in args[4:15])
+            i64 = ir.IntType(64)
+            vt = ir.VectorType(ir.DoubleType(), vw)
+
+            def splat(v):
+                return ir.Constant(vt, [ir.Constant(ir.DoubleType(), float(v))] * vw)
+
+            def ptr(base, k):
+                return _lane_ptr(builder, dB, base, k, vt)
+
+            ur = ir.Constant(i64, _NF * LANES)
+            w = ir.Constant(i64, LANES)
+            rec0 = builder.mul(j0_v, ur)  # record j0 holds column j0 - 1
+            nk = LANES // vw
+            left = []
+            for k in range(nk):  # column j0 - 1 of this row, from the tile edge E
+                pD = _lane_ptr(builder, dE, eo_v, k * vw, vt)
+                pL = _lane_ptr(builder, dE, eo_v, LANES + k * vw, vt)
+                vD, vL = builder.load(pD, align=8), builder.load(pL, align=8)
+                builder.store(vD, ptr(builder.add(rec0, cd_v), k * vw), align=8)
+                builder.store(vL, ptr(builder.add(rec0, cl_v), k * vw), align=8)
+                sD = cgutils.alloca_once(builder, vt)
+                sL = cgutils.alloca_once(builder, vt)
+                builder.store(vD, sD)
+                builder.store(vL, sL)
+                left.append((sD, sL, pD, pL))
+            xcache = {}
+            for kind, st, wd, _wt in terms:  # x_{i+1} is the same for every column
+                for d in range(st, st + wd):
+                    for k in range(0, LANES, vw):
+                        xcache[d, k] = builder.load(
+                            _lane_ptr(builder, dX, xi_v, d * LANES + k, vt), align=8)
+            with cgutils.for_range(builder, builder.sub(j1_v, j0_v)) as loop:
+                jc = builder.add(loop.index, j0_v)
+                a = builder.mul(jc, ur)
+                b = builder.add(a, ur)
+                yo = builder.mul(builder.mul(jc, dim_v), w)
+                # next row's cost of column j-1 first: independent work for the core to
+                # overlap with this column's compare/select/add chain
+                _emit_cost(builder, terms, dX, dY, dB, xi_v, yo, builder.add(a, cn_v), xcache,
+                           vw=vw, policy=policy)
+                for k in range(nk):
+                    o = k * vw
+                    sD, sL = left[k][:2]
+                    lf, llf = builder.load(sD), builder.load(sL)
+                    dg = builder.load(ptr(builder.add(a, pd_v), o), align=8)
+                    up = builder.load(ptr(builder.add(b, pd_v), o), align=8)
+                    ldg = builder.load(ptr(builder.add(a, pl_v), o), align=8)
+                    lup = builder.load(ptr(builder.add(b, pl_v), o), align=8)
+                    cst = builder.load(ptr(builder.add(a, cc_v), o), align=8)
+                    tdu = builder.fcmp_ordered("<=", dg, up)
+                    t = builder.select(tdu, dg, up)
+                    lt = builder.select(tdu, ldg, lup)
+                    ttl = builder.fcmp_ordered("<=", t, lf)
+                    dn = builder.fadd(cst, builder.select(ttl, t, lf))
+                    ln_ = builder.fadd(builder.select(ttl, lt, llf), splat(1.0))
+                    builder.store(dn, ptr(builder.add(b, cd_v), o), align=8)
+                    builder.store(ln_, ptr(builder.add(b, cl_v), o), align=8)
+                    builder.store(dn, sD)
+                    builder.store(ln_, sL)
+            for sD, sL, pD, pL in left:  # column j1 - 1: the next tile's edge
+                builder.store(builder.load(sD), pD, align=8)
+                builder.store(builder.load(sL), pL, align=8)
+            return context.get_dummy_value()
+
+        return types.none(X, Y, B, E, xi, eo, j0, j1, dim, pd, pl, cd, cl, cc, cn), codegen
+
+    return row_ir
+
+
