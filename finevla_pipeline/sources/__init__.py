@@ -30,6 +30,6 @@ def prepare_source(cfg: Config, src: SourceConfig, root: DataRoot) -> Path:
         from finevla_policy.sim.dataset import generate_dataset
 
         spec = src.sim if src.sim is not None else SimSpec()
-        return Path(generate_dataset(spec, root.raw_dataset_dir(src.name)))
+        return Path(generate_dataset(spec, root.raw_dataset_dir(src.name), source=src.name))
     raise ValueError(f"{cfg.config_path}: source {src.name!r}: format: unknown format "
                      f"{src.format!r}")

@@ -13,6 +13,7 @@ The presets ``maniskill_panda_eef`` and ``maniskill_two_panda_eef`` describe exa
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -119,8 +120,109 @@ def write_ground_truth(rows: list[dict[str, Any]], dataset_dir: Path) -> Path:
     return write_parquet(df, Path(dataset_dir) / GROUND_TRUTH_FILE)
 
 
+def ground_truth_path(dataset_dir: Path) -> Path:
+    return Path(dataset_dir) / GROUND_TRUTH_FILE
+
+
 def read_ground_truth(dataset_dir: Path) -> pl.DataFrame:
-    path = Path(dataset_dir) / GROUND_TRUTH_FILE
+    """The raw table (one row per episode); :func:`load_ground_truth` gives typed records."""
+    path = ground_truth_path(dataset_dir)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no ground-truth table (not a generated sim dataset?)")
-    return pl.read_parquet(path)
+    df = pl.read_parquet(path)
+    if "episode_index" not in df.columns:
+        raise ValueError(f"{path}: needs an episode_index column, has {df.columns}")
+    return df
+
+
+@dataclass(frozen=True)
+class GTStepRecord:
+    """One scripted step: name, arm, frames ``[start, end)`` and its SPEC §5 facts."""
+
+    name: str
+    arm: str
+    start: int
+    end: int
+    facts: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class EpisodeTruth:
+    """One episode's row of ``ground_truth.parquet``, typed. Columns an older or hand-made
+    table lacks are None (or empty), never guessed."""
+
+    episode_index: int
+    episode_id: str | None
+    source: str | None
+    task: str | None
+    variant: str | None
+    factor: str | None
+    retry: bool | None
+    success: bool | None
+    fps: float
+    arms: tuple[str, ...]
+    objects: tuple[str, ...]
+    zones: tuple[str, ...]
+    steps: tuple[GTStepRecord, ...]
+    labels: dict[str, Any]
+    detected: dict[str, Any]
+    fg_instruction: str | None
+
+    @property
+    def target(self) -> str | None:
+        """The object the variant names (``red_cube``), from the labels."""
+        t = self.labels.get("target_object")
+        return str(t) if t else None
+
+    @property
+    def lifted_object(self) -> str | None:
+        """The object the sim's detector saw lifted (sim state, not the variant's label)."""
+        t = self.detected.get("lifted_object")
+        return str(t) if isinstance(t, str) and t else None
+
+
+def _json_cell(path: Path, idx: int, name: str, value: Any, default: Any) -> Any:
+    if value is None or value == "":
+        return default
+    if not isinstance(value, str):
+        return value
+    try:
+        return json.loads(value)
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path}: episode {idx}: column {name!r} is not JSON: {err}") from err
+
+
+def _steps(path: Path, idx: int, raw: Any) -> tuple[GTStepRecord, ...]:
+    recs = _json_cell(path, idx, "steps", raw, [])
+    out = []
+    for s in recs if isinstance(recs, list) else []:
+        if isinstance(s, dict) and "start" in s and "end" in s:
+            out.append(GTStepRecord(str(s.get("name", "")), str(s.get("arm", "main")),
+                                    int(s["start"]), int(s["end"]), dict(s.get("facts") or {})))
+    return tuple(out)
+
+
+def episode_truth(row: dict[str, Any], path: Path = Path(GROUND_TRUTH_FILE)) -> EpisodeTruth:
+    """A typed record from one row (a dict) of the ground-truth table."""
+    idx = int(row["episode_index"])
+    scene = _json_cell(path, idx, "scene", row.get("scene"), {}) or {}
+    objs = row.get("objects") or list((scene.get("objects") or {}).keys())
+    opt = row.get
+    return EpisodeTruth(
+        episode_index=idx, episode_id=opt("episode_id"), source=opt("source"),
+        task=opt("task"), variant=opt("variant"), factor=opt("factor"),
+        retry=None if opt("retry") is None else bool(opt("retry")),
+        success=None if opt("success") is None else bool(opt("success")),
+        fps=float(opt("fps") or CONTROL_FREQ), arms=tuple(opt("arms") or ()),
+        objects=tuple(str(o) for o in objs), zones=tuple(str(z) for z in scene.get("zones") or {}),
+        steps=_steps(path, idx, opt("steps")),
+        labels=_json_cell(path, idx, "labels", opt("labels"), {}) or {},
+        detected=_json_cell(path, idx, "detected", opt("detected"), {}) or {},
+        fg_instruction=opt("fg_instruction"))
+
+
+def load_ground_truth(dataset_dir: Path) -> dict[int, EpisodeTruth]:
+    """episode_index -> :class:`EpisodeTruth` for every row of the dataset's ground truth."""
+    df = read_ground_truth(dataset_dir)
+    path = ground_truth_path(dataset_dir)
+    return {t.episode_index: t for t in (episode_truth(r, path) for r in df.iter_rows(named=True))}

@@ -65,7 +65,7 @@ def gt_row(spec=PICK_PLACE, arm="main", episode_index=0, objects=("red_cube", "b
 
 
 def truth(**kw) -> oracle.Truth:
-    t = oracle._truth_from_row(gt_row(**kw))
+    t = oracle.truth_from_row(gt_row(**kw))
     assert t is not None
     return t
 
