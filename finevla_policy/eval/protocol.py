@@ -46,14 +46,15 @@ class EnvAdapter:
 class EvalConfig:
     """Closed-loop settings.
 
-    exec_steps: the first k actions of each predicted chunk are executed (None: the whole
+    exec_steps: the first k actions of each predicted chunk are executed (None: the
+    policy's ``exec_horizon``, else the whole
     chunk). max_steps: episode bound (None: the task's ``max_episode_steps``).
     settle_steps: stop early once the env has reported success this many steps in a row
     (0: never stop early). guidance: classifier-free guidance weights, each evaluated side
     by side (1.0 = plain conditional inference).
     """
 
-    exec_steps: int | None = 8
+    exec_steps: int | None = None
     max_steps: int | None = None
     settle_steps: int = 10
     guidance: tuple[float, ...] = (1.0,)

@@ -33,7 +33,7 @@ def run_trial(env, policy: Policy, adapter: EnvAdapter, spec: TrialSpec, cfg: Ev
     var = task.variant(spec.variant)
     u.variant = var
     obs, _ = env.reset(seed=spec.scene_seed)
-    k = cfg.exec_steps or policy.chunk_len
+    k = cfg.exec_steps or getattr(policy, "exec_horizon", None) or policy.chunk_len
     if hasattr(policy, "begin_episode"):
         policy.begin_episode(spec, k)
     log = StepLogger(env)
