@@ -2,7 +2,8 @@
 
 Every asset writes through these helpers: a temporary sibling is written first and then
 renamed over the target, so a killed run leaves the previous materialization intact and
-never a half-written file.
+never a half-written file. The temporary sibling a killed writer leaves behind is swept by
+the next write of the same target (:func:`sweep_stale_siblings`).
 """
 
 from __future__ import annotations
@@ -15,9 +16,12 @@ import functools
 import hashlib
 import json
 import os
+import re
 import shutil
+import socket
 import sys
 import tempfile
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -94,9 +98,70 @@ def _umask() -> int:
     return old
 
 
+STALE_AFTER_S = 24 * 3600.0  # a temp sibling whose owner cannot be checked: swept when older
+
+
+def _host() -> str:
+    return re.sub(r"[^A-Za-z0-9]", "", socket.gethostname())[:32]
+
+
+def _owner_tag() -> str:
+    """``p<pid>h<host>``: in every temp sibling's name, so a later writer can tell whether
+    the process that made it is gone."""
+    return f"p{os.getpid()}h{_host()}"
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _stale(entry: os.DirEntry[str], name: str, now: float) -> bool:
+    """Is ``entry`` a temp sibling of ``name`` made by these helpers and abandoned?"""
+    rest = entry.name[len(name) + 2:]  # after ".<name>."
+    m = re.match(r"^p(\d+)h([A-Za-z0-9]*)\.[a-z0-9_]+.*\.tmp$", rest)
+    if m and m.group(2) == _host():
+        return int(m.group(1)) != os.getpid() and not _pid_alive(int(m.group(1)))
+    ours = m or re.match(r"^[a-z0-9_]{8}.*\.tmp$", rest) or re.match(r"^old-\d+$", rest)
+    try:
+        age = now - entry.stat(follow_symlinks=False).st_mtime
+    except OSError:
+        return False
+    return bool(ours) and age > STALE_AFTER_S
+
+
+def sweep_stale_siblings(path: str | os.PathLike[str]) -> list[Path]:
+    """Remove the temp siblings of ``path`` left by killed writers (see :func:`_stale`):
+    only names these helpers make (``.<name>.<owner>.<random>….tmp``), only when their
+    process is no longer running on this host, or (another host, older names) after
+    :data:`STALE_AFTER_S`. Returns what was removed."""
+    target = Path(path)
+    prefix, now, removed = f".{target.name}.", time.time(), []
+    try:
+        entries = [e for e in os.scandir(target.parent) if e.name.startswith(prefix)]
+    except FileNotFoundError:
+        return []
+    for e in entries:
+        if _stale(e, target.name, now):
+            p = Path(e.path)
+            if e.is_dir(follow_symlinks=False):
+                shutil.rmtree(p, ignore_errors=True)
+            else:
+                p.unlink(missing_ok=True)
+            removed.append(p)
+    return removed
+
+
 def _tmp_sibling(path: Path, suffix: str = "") -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix + ".tmp", dir=path.parent)
+    sweep_stale_siblings(path)
+    fd, name = tempfile.mkstemp(prefix=f".{path.name}.{_owner_tag()}.", suffix=suffix + ".tmp",
+                                dir=path.parent)
     # mkstemp makes the file 0600; the output gets the mode a plain open() would give it
     os.fchmod(fd, 0o666 & ~_umask())
     os.close(fd)
@@ -128,7 +193,9 @@ def atomic_dir(path: str | os.PathLike[str]) -> Iterator[Path]:
     """
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent))
+    sweep_stale_siblings(target)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.{_owner_tag()}.", suffix=".tmp",
+                                dir=target.parent))
     os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes it 0700; give it a plain mkdir's mode
     try:
         yield tmp

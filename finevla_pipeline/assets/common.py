@@ -21,8 +21,10 @@ from finevla_pipeline.storage import DataRoot
 
 
 def _source_names() -> list[str]:
+    """Every source's name; a source with a bad entry is still a partition (it fails when
+    materialized, naming the problem), so one typo does not take the others down."""
     try:
-        return [s.name for s in load_config().sources]
+        return load_config(strict=False).partition_names
     except Exception as err:  # surfaced when the code location loads
         raise RuntimeError(f"cannot build source partitions: {err}") from err
 
@@ -36,7 +38,8 @@ class FineVLAResource(dg.ConfigurableResource):
     config_path: str = ""  # empty: $FINEVLA_CONFIG or the repository's finevla.yaml
 
     def config(self) -> Config:
-        return load_config(self.config_path or config_path_from_env())
+        """The config; a source with a bad entry raises its error only when asked for."""
+        return load_config(self.config_path or config_path_from_env(), strict=False)
 
     def source(self, name: str) -> SourceConfig:
         return self.config().source(name)

@@ -3,7 +3,10 @@
 - ``raw_episodes``: the source as a LeRobot v3.0 dataset (v3.0 in place, v2.1 converted
   into ``raw/<source>/dataset``, maniskill generated) + ``raw/<source>/index.parquet``.
 - ``canonical_episodes``: ``canonical/<source>/frames.parquet`` + ``episodes.parquet``,
-  with three asset checks (unit quaternions, no NaN/inf, every raw episode exactly once).
+  with four asset checks (unit quaternions, no NaN/inf, every raw episode exactly once,
+  frames complete and in order per episode). The checks run before the output is swapped
+  in: a failing check, or a partition whose episodes are all rejected, fails the step and
+  leaves the previous materialization in place.
 
 Bodies are thin: the work is in ``finevla_pipeline.sources`` and ``finevla_pipeline.canonical``.
 The checks are declared as ``check_specs`` on the asset and evaluated in the same step, so
@@ -24,7 +27,7 @@ from finevla_pipeline.assets.common import (
 from finevla_pipeline.canonical import checks
 from finevla_pipeline.storage import atomic_dir, write_parquet
 
-CHECK_NAMES = ("unit_quaternions", "all_finite", "episodes_complete")
+CHECK_NAMES = ("unit_quaternions", "all_finite", "episodes_complete", "frames_ordered")
 
 
 @dg.asset(partitions_def=source_partitions, group_name="ingest", kinds={"lerobot", "parquet"},
@@ -60,12 +63,35 @@ def _check_results(index: pl.DataFrame, episodes: pl.DataFrame, frames: pl.DataF
         ("unit_quaternions", checks.unit_quaternions(frames, field_map)),
         ("all_finite", checks.all_finite(frames)),
         ("episodes_complete", checks.episodes_complete(index, episodes, frames)),
+        ("frames_ordered", checks.frames_ordered(episodes, frames)),
     ):
         out.append(dg.AssetCheckResult(check_name=name, passed=bool(passed),
                                        metadata={k: dg.MetadataValue.json(v) if
                                                  isinstance(v, list | dict) else v
                                                  for k, v in meta.items()}))
     return out
+
+
+def refuse_to_write(source: str, episodes: pl.DataFrame,
+                    results: list[dg.AssetCheckResult]) -> None:
+    """Raise ``dg.Failure`` (nothing written, the previous materialization kept) when every
+    episode was rejected or a check failed."""
+    reasons = counts_by(episodes.filter(~pl.col("kept")), "reason_code")
+    if episodes.height and not episodes["kept"].any():
+        first = episodes["reason"][0]
+        raise dg.Failure(
+            description=f"{source}: all {episodes.height} episodes rejected ({reasons}); "
+                        f"nothing written, the previous output is kept. First: {first}",
+            metadata={"rejected_by_reason": dg.MetadataValue.json(reasons),
+                      "preview": md_preview(episodes.select("episode_id", "reason"))})
+    failed = [r for r in results if not r.passed]
+    if failed:
+        names = ", ".join(r.check_name for r in failed)
+        raise dg.Failure(
+            description=f"{source}: asset check(s) {names} failed; nothing written, the "
+                        "previous output is kept",
+            metadata={r.check_name: dg.MetadataValue.json(
+                {k: getattr(v, "value", v) for k, v in r.metadata.items()}) for r in failed})
 
 
 @dg.asset(partitions_def=source_partitions, group_name="canonical", deps=[raw_episodes],
@@ -89,11 +115,15 @@ def canonical_episodes(context: dg.AssetExecutionContext, finevla: FineVLAResour
         dataset_dir = index["dataset_dir"][0] if index.height else str(root.raw_dataset_dir(src.name))
         frames, episodes = canonicalize_source(dataset_dir, index, field_map, src.thresholds,
                                                src.name)
+        refuse_to_write(src.name, episodes, [])  # all rejected: fail before the DTW gate
         # SPEC §2, second half: action targets vs next states (DTW), then keep kept frames only
         episodes, gate = consistency_gate(frames, episodes, field_map, src.thresholds, cfg.dtw,
                                           threads=cfg.dtw.threads)
         frames = frames.filter(pl.col("episode_id").is_in(
             episodes.filter(pl.col("kept"))["episode_id"].implode()))
+        # every check runs before the swap: a failing one leaves the previous output in place
+        results = _check_results(index, episodes, frames, field_map)
+        refuse_to_write(src.name, episodes, results)
         with atomic_dir(root.canonical_dir(src.name)) as tmp:
             write_parquet(frames, tmp / "frames.parquet")
             write_parquet(episodes, tmp / "episodes.parquet")
@@ -119,7 +149,7 @@ def canonical_episodes(context: dg.AssetExecutionContext, finevla: FineVLAResour
             "seconds": t["seconds"],
             "preview": md_preview(episodes.drop("task")),
         },
-        check_results=_check_results(index, episodes, frames, field_map),
+        check_results=results,
     )
 
 

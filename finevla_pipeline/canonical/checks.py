@@ -42,6 +42,8 @@ def all_finite(frames: pl.DataFrame) -> tuple[bool, dict]:
     for col in frames.columns:
         if not (col.startswith(("state.", "action.")) or col == "timestamp"):
             continue
+        if frames.height == 0:
+            continue
         arr = frames[col].to_numpy()
         bad = ~np.isfinite(arr.reshape(len(arr), -1)).all(axis=1)
         n_bad += int(bad.sum())
@@ -64,3 +66,19 @@ def episodes_complete(index: pl.DataFrame, episodes: pl.DataFrame, frames: pl.Da
             "duplicated": dup[:10], "rejected_without_reason": no_reason.to_list()[:10],
             "frames_mismatch": sorted(kept ^ in_frames)[:10]}
     return not any(meta.values()), meta
+
+
+def frames_ordered(episodes: pl.DataFrame, frames: pl.DataFrame) -> tuple[bool, dict]:
+    """Per kept episode: as many frames as its length, frame_index 0..length-1 in order and
+    strictly increasing timestamps (a repeated episode_index interleaves two episodes)."""
+    if frames.height == 0:
+        return True, {"bad_episodes": [], "bad_frames": 0}
+    per = frames.group_by("episode_id", maintain_order=True).agg(
+        n=pl.len(),
+        index_ok=(pl.col("frame_index") == pl.int_range(pl.len())).all(),
+        time_ok=(pl.col("timestamp").diff().drop_nulls() > 0).all())
+    per = per.join(episodes.select("episode_id", "length"), on="episode_id", how="left")
+    bad = per.filter((pl.col("n") != pl.col("length")) | ~pl.col("index_ok")
+                     | ~pl.col("time_ok").fill_null(True))
+    return bad.height == 0, {"bad_episodes": sorted(bad["episode_id"].to_list())[:10],
+                             "bad_frames": int(bad["n"].sum() or 0)}

@@ -5,7 +5,8 @@ docs/ingest.md ("Output layout"). Every raw episode of the index appears exactly
 kept or rejected with a reason; only kept episodes have rows in ``frames_df``. Output order is
 deterministic (sorted by episode_index, then frame_index).
 
-Reasons start with a code (``data_unreadable``, ``canonicalization``, ``non_finite`` or one
+Reasons start with a code (``data_unreadable``, one of
+:data:`~finevla_pipeline.canonical.rows.ROW_CODES`, ``canonicalization``, ``non_finite`` or one
 of :data:`~finevla_pipeline.canonical.quality.VIDEO_CODES`), followed by a colon and the
 detail; ``reason_code`` holds the code alone.
 """
@@ -31,6 +32,7 @@ from finevla_pipeline.canonical.quality import (
     check_episode_video,
     mean_sq_jerk,
 )
+from finevla_pipeline.canonical.rows import rows_problem
 from finevla_pipeline.config import FieldMap, Thresholds
 from finevla_pipeline.sources.lerobot import DataFileError, LeRobotV3, SourceError
 
@@ -120,6 +122,8 @@ def process_episode(ds: LeRobotV3, idx_row: dict, vectors: dict | DataFileError,
     canon = None
     if isinstance(vectors, DataFileError):
         row["reason"] = f"data_unreadable: {vectors}"
+    elif (problem := rows_problem(vectors, length, fps, str(ds.dir / "meta" / "info.json"))):
+        row["reason"] = problem
     else:
         try:
             canon = canonicalize_episode(vectors, field_map, episode_id=row["episode_id"],

@@ -10,7 +10,9 @@ An episode is rejected when, for any camera, its video is
   ``thresholds.video_sample_fps`` have a mean intensity below ``thresholds.black_level``
   (0-255);
 - ``frame_mismatch``: the number of video frames in the episode's segment
-  ``[from_timestamp, to_timestamp)`` differs from the episode's row count in the table.
+  ``[from_timestamp, to_timestamp)`` differs from the episode's row count in the table;
+- ``fps_mismatch``: the video's own frame rate (median step of its packet times) differs
+  from ``meta/info.json``'s fps by more than :data:`FPS_TOLERANCE`.
 
 LeRobot v3.0 stores several episodes per mp4; each episode's segment comes from
 ``meta/episodes``. Frames are counted by demuxing packets (no decoding) with PyAV and
@@ -29,7 +31,8 @@ import numpy as np
 from finevla_pipeline.config import Thresholds
 
 VIDEO_CODES = ("video_missing", "video_unreadable", "too_short", "black_segment",
-               "frame_mismatch")
+               "frame_mismatch", "fps_mismatch")
+FPS_TOLERANCE = 0.02  # relative difference allowed between the video's rate and info.json's
 
 
 @dataclass(frozen=True)
@@ -102,6 +105,14 @@ def sample_times(from_ts: float, to_ts: float, sample_fps: float, fps: float) ->
     return [float(t) for t in np.unique(np.clip(ts, from_ts, max(last, from_ts)))]
 
 
+def video_fps(pts: np.ndarray) -> float | None:
+    """The video's own frame rate: 1 / the median step of its packet times."""
+    if len(pts) < 2:
+        return None
+    step = float(np.median(np.diff(pts)))
+    return 1.0 / step if step > 0 else None
+
+
 def count_segment_frames(pts: np.ndarray, from_ts: float, to_ts: float, fps: float) -> int:
     half = 0.5 / fps
     return int(np.searchsorted(pts, to_ts - half) - np.searchsorted(pts, from_ts - half))
@@ -113,9 +124,14 @@ def check_segment(reader: VideoReader, path: Path, from_ts: float, to_ts: float,
     if not path.is_file():
         return VideoCheck("video_missing", f"video_missing: {path} not found")
     try:
-        n = count_segment_frames(reader.packet_times(path), from_ts, to_ts, fps)
+        pts = reader.packet_times(path)
     except Exception as err:  # noqa: BLE001 -- any demux error means unreadable; named below
         return VideoCheck("video_unreadable", f"video_unreadable: {path}: {err}")
+    own = video_fps(pts)
+    if own is not None and abs(own / fps - 1.0) > FPS_TOLERANCE:
+        return VideoCheck("fps_mismatch", f"fps_mismatch: {path} runs at {own:.3g} fps, but "
+                          f"meta/info.json says fps {fps:g}")
+    n = count_segment_frames(pts, from_ts, to_ts, fps)
     seconds = to_ts - from_ts
     if seconds < th.min_seconds:
         return VideoCheck("too_short", f"too_short: video segment {seconds:.2f} s < "

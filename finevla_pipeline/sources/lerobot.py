@@ -91,7 +91,7 @@ def check_contiguous(indices: list[int], where: Path) -> None:
     """Episodes must be numbered 0..N-1 (LeRobot's converter and reader assume it)."""
     idx = sorted(int(i) for i in indices)
     if idx != list(range(len(idx))):
-        missing = sorted(set(range(max(idx) + 1)) - set(idx))[:10] if idx else []
+        missing = sorted(set(range(len(idx))) - set(idx))[:10]
         dup = sorted({i for i in idx if idx.count(i) > 1})[:10]
         raise SourceError(f"{where}: episode indices must be contiguous 0..{len(idx) - 1}; "
                           f"got {len(idx)} episodes, missing {missing}, repeated {dup}, "
@@ -134,11 +134,32 @@ def validate_v21(dataset_dir: Path) -> dict:
             if not vid.is_file():
                 raise SourceError(f"{vid}: video of episode {ep} not found (a v2.1 dataset "
                                   "needs every video to be converted)")
+            check_video_decodes(vid, ep)
     data_files = sorted((dataset_dir / "data").glob("*/*.parquet"))
     if len(data_files) != len(episodes):
         raise SourceError(f"{dataset_dir / 'data'}: {len(data_files)} parquet files but "
                           f"{len(episodes)} episodes in {meta / 'episodes.jsonl'}")
     return info
+
+
+def check_video_decodes(path: Path, episode: int) -> None:
+    """Open ``path`` and decode its first frame (PyAV); a garbage file fails here, naming
+    itself, instead of deep inside the converter working on a temporary copy."""
+    import av
+
+    try:
+        with av.open(str(path)) as container:
+            if not container.streams.video:
+                raise SourceError(f"{path}: video of episode {episode} has no video stream")
+            next(container.decode(video=0))
+    except SourceError:
+        raise
+    except StopIteration:
+        raise SourceError(f"{path}: video of episode {episode} has no frames") from None
+    except Exception as err:  # noqa: BLE001 -- PyAV/FFmpeg raise many kinds; named here
+        raise SourceError(f"{path}: video of episode {episode} cannot be decoded: "
+                          f"{str(err).splitlines()[0] if str(err) else type(err).__name__}"
+                          ) from None
 
 
 # -- episode stats for v2.1 datasets that lack them -----------------------------------------
@@ -265,9 +286,29 @@ def prepare_lerobot(src_dir: str | Path, out_dir: str | Path, repo_id: str) -> P
 # -- reading v3.0 ------------------------------------------------------------------------
 
 
+class RaggedColumnError(ValueError):
+    """A vector column whose rows do not all have the same number of values."""
+
+
+def _ragged(col: pa.Array, key: str) -> None:
+    """Raise RaggedColumnError when a variable-length list column's rows differ in size."""
+    lengths = col.value_lengths()
+    if lengths.null_count:
+        row = int(np.flatnonzero(lengths.is_null().to_numpy(zero_copy_only=False))[0])
+        raise RaggedColumnError(f"column {key!r}: row {row} is null (expected a vector)")
+    n = lengths.to_numpy(zero_copy_only=False)
+    if len(n) and n.min() != n.max():
+        row = int(np.flatnonzero(n != n[0])[0])
+        raise RaggedColumnError(f"column {key!r} has ragged rows: row 0 has {int(n[0])} "
+                                f"values, row {row} has {int(n[row])}")
+
+
 def _column_array(table: pa.Table, key: str) -> np.ndarray:
     col = table.column(key).combine_chunks()
-    if pa.types.is_fixed_size_list(col.type) or pa.types.is_list(col.type):
+    if pa.types.is_list(col.type) or pa.types.is_large_list(col.type):
+        _ragged(col, key)
+    if pa.types.is_fixed_size_list(col.type) or pa.types.is_list(col.type) \
+            or pa.types.is_large_list(col.type):
         flat = col.flatten().to_numpy(zero_copy_only=False)
         return flat.reshape(len(col), -1).astype(np.float64)
     return col.to_numpy(zero_copy_only=False)
@@ -348,7 +389,10 @@ class LeRobotV3:
         table = self._read(path, filters=[("episode_index", "==", int(episode_index))])
         if "frame_index" in table.column_names:
             table = table.sort_by("frame_index")
-        return self._split(table)
+        try:
+            return self._split(table)
+        except RaggedColumnError as err:
+            raise DataFileError(f"{path}: episode {episode_index}: {err}") from None
 
     def iter_vectors(self) -> Iterator[tuple[int, dict[str, np.ndarray] | DataFileError]]:
         """``(episode_index, vectors or the DataFileError)`` for every episode, in order;
@@ -372,7 +416,11 @@ class LeRobotV3:
             if rows is None:
                 yield ep, DataFileError(f"{path}: no rows for episode {ep}")
                 continue
-            yield ep, self._split(loaded[0].take(rows))
+            try:
+                vectors: dict[str, np.ndarray] | DataFileError = self._split(loaded[0].take(rows))
+            except RaggedColumnError as err:
+                vectors = DataFileError(f"{path}: episode {ep}: {err}")
+            yield ep, vectors
 
 
 def _group_rows(table: pa.Table) -> dict[int, np.ndarray]:

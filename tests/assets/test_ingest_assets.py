@@ -127,3 +127,73 @@ def test_cli_materialize_g1(tmp_path: Path) -> None:
     assert eps.height == 12 and eps["kept"].all()
     assert pl.read_parquet(root.canonical_frames("g1")).height == 3649
     assert "Asset check 'episodes_complete' on 'canonical_episodes' passed" in res.stderr
+
+
+def _canonical_bytes(root: DataRoot) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in root.canonical_dir(PARTITION).iterdir()}
+
+
+def test_all_rejected_partition_fails_and_keeps_the_good_output(
+        tmp_path: Path, synthetic_video_ds: Path) -> None:
+    ds = copy_ds(synthetic_video_ds, tmp_path / "ds")
+    cfg = _config(tmp_path, ds)
+    root = DataRoot(tmp_path / "data")
+    with dg.instance_for_test() as instance:
+        assert _materialize(cfg, instance).success
+        good = _canonical_bytes(root)
+        for mp4 in (ds / "videos").rglob("*.mp4"):
+            mp4.unlink()  # every episode: video_missing
+        result = _materialize(cfg, instance)
+    assert not result.success
+    err = result.get_step_failure_events()[0].step_failure_data.error
+    assert "all 3 episodes rejected" in err.message and "video_missing" in err.message
+    assert "previous output is kept" in err.message
+    assert _canonical_bytes(root) == good
+    assert not [p for p in root.canonical_dir(PARTITION).parent.iterdir()
+                if p.name.startswith(".")]
+
+
+def test_a_failing_check_fails_before_the_swap(tmp_path: Path, synthetic_video_ds: Path,
+                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    from finevla_pipeline.canonical import checks
+
+    cfg = _config(tmp_path, copy_ds(synthetic_video_ds, tmp_path / "ds"))
+    root = DataRoot(tmp_path / "data")
+    with dg.instance_for_test() as instance:
+        assert _materialize(cfg, instance).success
+        good = _canonical_bytes(root)
+        monkeypatch.setattr(checks, "frames_ordered",  # a check double that always fails
+                            lambda episodes, frames: (False, {"bad_episodes": ["g1/0"]}))
+        result = _materialize(cfg, instance)
+    assert not result.success
+    err = result.get_step_failure_events()[0].step_failure_data.error
+    assert "frames_ordered failed" in err.message and "nothing written" in err.message
+    assert _canonical_bytes(root) == good
+
+
+def test_one_bad_source_fails_only_its_partition(tmp_path: Path,
+                                                 synthetic_video_ds: Path) -> None:
+    good = {"name": "sim", "format": "lerobot", "path": str(synthetic_video_ds),
+            "field_map": field_map_yaml(default_field_map()),
+            "thresholds": {"min_seconds": 1.0}}
+    bad = {"name": PARTITION, "format": "lerobot", "path": str(synthetic_video_ds),
+           "preset": "g1_inspire_2"}  # a typo
+    cfg = write_config(tmp_path / "finevla.yaml", tmp_path / "data", [good, bad])
+    res = subprocess.run(
+        [sys.executable, "-c", ("from finevla_pipeline.definitions import defs;"
+                                "print(sorted(defs.resolve_job_def('__ASSET_JOB')"
+                                ".partitions_def.get_partition_keys()))")],
+        env={**os.environ, "FINEVLA_CONFIG": str(cfg)}, capture_output=True, text=True,
+        timeout=300, check=False)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "'g1'" in res.stdout and "'sim'" in res.stdout  # the code location loads
+    res_kw = {"finevla": FineVLAResource(config_path=str(cfg))}
+    with dg.instance_for_test() as instance:
+        ok = dg.materialize(ASSETS, partition_key="sim", instance=instance,
+                            resources=res_kw, raise_on_error=False)
+        broken = dg.materialize(ASSETS, partition_key=PARTITION, instance=instance,
+                                resources=res_kw, raise_on_error=False)
+    assert ok.success and not broken.success
+    err = broken.get_step_failure_events()[0].step_failure_data.error
+    text = err.message + (err.cause.message if err.cause else "")
+    assert f"source '{PARTITION}'" in text and "unknown preset 'g1_inspire_2'" in text
