@@ -11,7 +11,15 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PrivateAttr,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 PRESETS_DIR = Path(__file__).resolve().parent.parent / "assets" / "presets"
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "finevla.yaml"
@@ -213,6 +221,18 @@ class Config(_Strict):
     vlm: VLMSpec | None = None  # global default endpoint; a source's own wins
     review: ReviewSpec = Field(default_factory=ReviewSpec)
     config_path: str | None = None  # filled by load_config
+    # load_config(strict=False): sources set aside (name -> error) and every source's name
+    _invalid_sources: dict[str, str] = PrivateAttr(default_factory=dict)
+    _source_names: list[str] = PrivateAttr(default_factory=list)
+
+    @property
+    def partition_names(self) -> list[str]:
+        """Every source's name, valid or set aside, in file order (the DAG's partitions)."""
+        return self._source_names or [s.name for s in self.sources]
+
+    @property
+    def invalid_sources(self) -> dict[str, str]:
+        return dict(self._invalid_sources)
 
     @field_validator("sources")
     @classmethod
@@ -237,6 +257,8 @@ class Config(_Strict):
         for s in self.sources:
             if s.name == name:
                 return s
+        if name in self._invalid_sources:
+            raise ConfigError(self._invalid_sources[name])
         raise KeyError(f"no source named {name!r} in {self.config_path}; "
                        f"known: {[s.name for s in self.sources]}")
 
@@ -295,8 +317,36 @@ def config_path_from_env() -> Path:
     return Path(os.environ.get("FINEVLA_CONFIG") or DEFAULT_CONFIG)
 
 
-def load_config(path: str | os.PathLike[str] | None = None) -> Config:
-    """Load and validate the config; every preset named by a source is resolved now."""
+def _split_bad_sources(raw: dict[str, Any], p: Path) -> tuple[list[Any], dict[str, str]]:
+    """Validate each source on its own: (the good raw sources, name -> error of the bad)."""
+    good, bad = [], {}
+    for src in raw.get("sources") or []:
+        name = src.get("name") if isinstance(src, dict) else None
+        try:
+            one = Config.model_validate({**raw, "sources": [src], "config_path": str(p.resolve())})
+            one.field_map(one.sources[0])
+        except ValidationError as err:
+            msg = _format_error(err, str(p), {**raw, "sources": [src]})
+            if not isinstance(name, str) or "source " not in msg:
+                raise ConfigError(msg) from None  # not one source's problem: all fail
+            bad[name] = msg
+            continue
+        except ConfigError as err:
+            if not isinstance(name, str):
+                raise
+            bad[name] = str(err)
+            continue
+        good.append(src)
+    return good, bad
+
+
+def load_config(path: str | os.PathLike[str] | None = None, *, strict: bool = True) -> Config:
+    """Load and validate the config; every preset named by a source is resolved now.
+
+    ``strict=False`` (the Dagster code location and resource): a source whose own entry is
+    invalid (a typo in its preset, a bad field) is set aside instead of failing the whole
+    config; ``cfg.source(name)`` then raises its ConfigError, so only that partition fails.
+    """
     p = Path(path) if path is not None else config_path_from_env()
     if not p.is_file():
         raise ConfigError(f"{p}: config file not found")
@@ -306,10 +356,17 @@ def load_config(path: str | os.PathLike[str] | None = None) -> Config:
         raise ConfigError(f"{p}: not valid YAML: {err}") from None
     if not isinstance(raw, dict):
         raise ConfigError(f"{p}: expected a mapping at the top level")
+    bad: dict[str, str] = {}
+    names = [s.get("name") for s in raw.get("sources") or [] if isinstance(s, dict)]
+    if not strict and isinstance(raw.get("sources"), list):
+        good, bad = _split_bad_sources(raw, p)
+        raw = {**raw, "sources": good} if good else raw
     try:
         cfg = Config.model_validate({**raw, "config_path": str(p.resolve())})
     except ValidationError as err:
         raise ConfigError(_format_error(err, str(p), raw)) from None
     for src in cfg.sources:
         cfg.field_map(src)  # fail at load on an unknown or invalid preset
+    cfg._invalid_sources = bad
+    cfg._source_names = [n for n in names if isinstance(n, str)]
     return cfg
