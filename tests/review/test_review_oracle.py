@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import copy
 import json
+import re
 
 import polars as pl
 import pytest
@@ -303,7 +304,8 @@ def test_oracle_in_the_store_approves_or_corrects_and_refuses_real_sources(env) 
     assert short.verdicts["state_transition"] == "fail"
     fs = list(short.final_steps.values())
     assert fs[0] == "Reach the red cube." and "Lift it." in fs
-    assert any("closes its gripper on the red cube" in s for s in fs)
+    # the signal annotator's wording ("on" / "around" the object)
+    assert any(re.search(r"closes its gripper (?:on|around) the red cube", s) for s in fs)
     assert any("lets go of the red cube" in s for s in fs)
     # the real source is never touched, and the oracle refuses it outright
     import_drafts(store, env.root, "g1")

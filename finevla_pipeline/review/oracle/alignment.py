@@ -66,7 +66,8 @@ def align(ds: list[DStep], truth: Truth, tol: Tolerances = TOL) -> list[Aligned]
             top, arg = best(i + 1, j), None
             for g in range(j, m):
                 if any(compatible(c, gts[g]) for c in ds[i].classes):
-                    v = 1.0 - 0.001 * (g - j) + best(i + 1, g)
+                    exact = bool(set(ds[i].classes) & set(gts[g].classes))
+                    v = (1.0 if exact else 0.6) - 0.001 * (g - j) + best(i + 1, g)
                     if v > top:
                         top, arg = v, g
             memo[(i, j)] = (top, arg)
@@ -85,7 +86,11 @@ def align(ds: list[DStep], truth: Truth, tol: Tolerances = TOL) -> list[Aligned]
     for k, d in enumerate(ds):
         g = gts[match[k]] if k in match else None
         grp = [g] if g else []
-        out.append(Aligned(d, grp, grp, g))
+        # near: the GT steps from this match up to the next draft step's match (by order, a
+        # step may cover what lies between: "place it and let go")
+        nxt = min((match[q] for q in match if q > k and match[q] > match.get(k, m)), default=m)
+        near = gts[match[k]:nxt] if g else []
+        out.append(Aligned(d, grp, near or grp, g))
     for gi, di in owners.items():
         out[di].owned.append(gts[gi])
     return out

@@ -126,7 +126,8 @@ _MANIPULATES = {"grasp", "lift", "carry", "place", "rotate", "hold"}
 
 def check_objects(c: StepCtx) -> None:
     things = c.truth.things()
-    for j, ph in enumerate(c.d.phrases()):
+    refs = set(c.d.words.references) - set(c.d.words.objects)
+    for j, ph in enumerate(p for p in c.d.phrases() if p not in refs):
         label = " ".join(x for x in ph if x)
         if not thing_ok(ph, things):
             c.fail("object_identity", f"names a {label}, which is not in the scene (target: "
@@ -161,7 +162,7 @@ def check_contact(c: StepCtx) -> None:
                    f"{'/'.join(sorted(gts_app))}")
     regions = _gt_regions(c.truth)
     cr = d.s("contact_approach", "contact_region")
-    low = d.text.lower()
+    low = re.sub(r"\bwith an? \w+ tip\b", "", d.text.lower())  # the bar's name, no contact
     words = set(re.findall(r"[a-z]+", str(cr).lower())) if cr else (
         set(re.findall(r"[a-z]+", low)) & set(CONTACT_WORDS)
         if "grasp" in d.classes and not re.search(r"on top of|top of the", low) else set())
@@ -182,18 +183,17 @@ def check_contact(c: StepCtx) -> None:
 
 
 def bad_directions(dirs: tuple[str, ...], extent: float, c: StepCtx) -> list[str]:
-    """The claimed directions the GT contradicts: a direction whose opposite the GT step
-    has (on any axis, dominant or minor), or a dominant first direction absent from the GT."""
+    """The claimed directions the GT contradicts: a direction whose opposite the GT steps
+    the draft step describes have (on any axis, dominant or minor), or a dominant first
+    direction that no GT step near it has."""
     allowed = set().union(*(g.dirs for g in c.ctx))
+    own = set().union(*(g.dirs for g in c.own)) if c.own else set()
     p = c.a.primary
-    pdirs = set(p.dirs) if p else set()
     bad = []
     for j, w in enumerate(dirs):
-        if w in allowed:
-            continue
-        if OPPOSITE[w] in pdirs:
+        if OPPOSITE[w] in own and w not in own:
             bad.append(f"{w} (ground truth: {OPPOSITE[w]})")
-        elif j == 0 and extent >= c.tol.dominant_extent_m:
+        elif w not in allowed and j == 0 and extent >= c.tol.dominant_extent_m:
             gt = " and ".join(p.dirs) if p and p.dirs else "no motion along that axis"
             bad.append(f"{w} (ground truth: {gt})")
     return bad
@@ -214,9 +214,11 @@ def gt_yaw(c: StepCtx) -> float:
     return sum(g.yaw for g in own) if own else 0.0
 
 
-def check_rotation(c: StepCtx) -> None:
-    """Vertical-axis rotation direction against the GT yaw over the step."""
-    rdir, raxis, rdeg = c.d.rotation()
+def check_rotation(c: StepCtx, claim: tuple[str | None, str | None, float | None] | None = None
+                   ) -> None:
+    """Vertical-axis rotation direction against the GT yaw over the step; ``claim``
+    (direction, axis, degrees) defaults to what the step's slots (else text) say."""
+    rdir, raxis, rdeg = claim if claim is not None else c.d.rotation()
     gt_rot_step = any(g.name in ("rotate", "tilt") for g in c.a.group)
     if not rdir or not c.ctx:
         return
@@ -289,9 +291,11 @@ _END_RE = re.compile(r"\b(?:in|into|inside) the (left |right |green |blue |red )
 
 
 def _check_end_location(c: StepCtx) -> None:
-    truth = c.truth
-    for m in _END_RE.finditer(c.d.text.lower()):
+    truth, low = c.truth, c.d.text.lower()
+    for m in _END_RE.finditer(low):
         claim = m.group(0)
+        if re.search(r"(?:gripper|hand|fingers|clos\w*|grasp\w*)\s*$", low[:m.start()]):
+            continue  # "closes its gripper on the red cube" is a grasp, not where it ends
         rels = {g.relation.lower() for g in truth.steps}
         side = (m.group(1) or m.group(2) or "").strip()
         target_rel = [r for r in rels if ("zone" in r) == ("zone" in claim)

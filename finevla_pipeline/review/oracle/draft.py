@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from finevla_pipeline.review.oracle.common import COLOURS, NOUNS
+from finevla_pipeline.review.oracle.words import TextFacts, text_facts
 from finevla_pipeline.review.textdiff import normalize_steps
 from finevla_policy.vocab import norm_rotation
 
@@ -21,7 +22,8 @@ _TEXT_PRIMS = (("release", (r"\b(releas\w*|let(?:s)? go|open(?:s|ed|ing)? (?:its
                           r"(?:gripper|hand|fingers))")),
                ("lift", r"\b(lift\w*|rais\w*)"), ("rotate", r"\b(turn\w*|rotat\w*)"),
                ("place", r"\b(put\w*|plac\w*|stack\w*|set\w* (?:it )?down|lower\w*)"),
-               ("push", r"\bpush\w*"), ("reach", _REACH))
+               ("push", r"\bpush\w*"), ("carry", r"\b(carr\w*|transport\w*|bring\w*)"),
+               ("reach", _REACH))
 _FAIL_TEXT = re.compile(r"did not hold|missed|fail\w*|slipp\w*|again")
 
 
@@ -34,6 +36,9 @@ def text_classes(text: str) -> list[str]:
             hits.append((m.start(), name))
     if any(n == "release" for _, n in hits) and re.search(r"did not hold|missed", t):
         hits = [h for h in hits if h[1] != "grasp"]  # "the grasp did not hold"
+    if len(hits) > 1 and re.search(r", (?:while )?rotating\b", t) and \
+            not re.search(r"\b(?:turn\w*|rotates)\b", t):
+        hits = [h for h in hits if h[1] != "rotate"]  # "moves ..., rotating ...": a manner
     return [n for _, n in sorted(hits)] or ["other"]
 
 
@@ -51,6 +56,14 @@ class DStep:
     text: str
     slots: dict[str, Any]
     span: tuple[int, int] | None  # frames [start, end)
+    _words: TextFacts | None = None
+
+    @property
+    def words(self) -> TextFacts:
+        """The factor words of the text, each with its role (parsed once)."""
+        if self._words is None:
+            self._words = text_facts(self.text)
+        return self._words
 
     def s(self, dim: str, slot: str) -> Any:
         return (self.slots.get(dim) or {}).get(slot)
