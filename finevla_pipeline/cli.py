@@ -8,9 +8,13 @@ import sys
 # subcommand -> (module with ``main(argv) -> int``, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "config": ("finevla_pipeline.cli_config", "validate and show the pipeline config"),
+    "sources": ("finevla_pipeline.sources.inspect", "inspect a dataset, ROS 2 bag or HDF5 file"),
     "sim": ("finevla_policy.sim.cli", "generate and render ManiSkill steerability demos"),
     "review": ("finevla_pipeline.review.cli", "reviewer accounts and the review web app"),
     "annotate": ("finevla_pipeline.annotate.cli", "draft fine-grained annotations"),
+    "bench": ("finevla_pipeline.bench.cli", "RoboFine-Bench: build items, predict, score"),
+    "mixtures": ("finevla_pipeline.mixtures.cli", "FG:Raw training mixtures: build, show, "
+                 "export (LeRobot v3.0)"),
 }
 
 

@@ -162,6 +162,67 @@ class SimSpec(_Strict):
     options: dict[str, Any] = Field(default_factory=dict)
 
 
+class StreamSpec(_Strict):
+    """One MCAP topic feeding ``observation.state`` or ``action`` (streams concatenate in order).
+
+    ``sensor_msgs/JointState``: ``names`` picks joints (in this order), ``field`` the array;
+    ``geometry_msgs/PoseStamped|Pose|TransformStamped``: 7 values [x y z qx qy qz qw];
+    ``tf2_msgs/TFMessage``: the transform ``parent`` -> ``frame`` (7 values);
+    ``std_msgs/Float64MultiArray|Float32MultiArray``: ``data`` (``width`` values, checked);
+    ``std_msgs/Float64|Float32``: 1 value.
+    """
+
+    topic: str
+    names: list[str] | None = None
+    field: Literal["position", "velocity", "effort"] = "position"
+    frame: str | None = None
+    parent: str | None = None
+    width: int | None = Field(default=None, gt=0)
+
+
+class McapSpec(_Strict):
+    """Topic map, episode splitting and resampling of a ``format: mcap`` source."""
+
+    fps: float = Field(default=30.0, gt=0)
+    state: list[StreamSpec] = Field(min_length=1)
+    action: list[StreamSpec] = Field(default_factory=list)  # empty: action[t] = state[t+1]
+    cameras: dict[str, str] = Field(default_factory=dict)  # camera name -> image topic
+    task: str | None = None  # the task string itself ...
+    task_topic: str | None = None  # ... or a std_msgs/String topic (first message) ...
+    task_metadata: str | None = None  # ... or a key of the bag's metadata
+    split: Literal["bag", "marker", "gap"] = "bag"
+    marker_topic: str | None = None  # split: marker; each message starts an episode
+    gap_s: float = Field(default=1.0, gt=0)  # split: gap; silence that ends an episode
+    stamp: Literal["header", "log_time"] = "header"
+    state_tolerance_s: float | None = Field(default=None, gt=0)  # default 5 / fps
+    image_tolerance_s: float | None = Field(default=None, gt=0)  # default 1 / fps
+
+    @model_validator(mode="after")
+    def _check(self) -> McapSpec:
+        if self.split == "marker" and not self.marker_topic:
+            raise ValueError("split: marker needs marker_topic")
+        if sum(x is not None for x in (self.task, self.task_topic, self.task_metadata)) > 1:
+            raise ValueError("give at most one of task, task_topic, task_metadata")
+        for role, streams in (("state", self.state), ("action", self.action)):
+            for i, st in enumerate(streams):
+                if (st.frame is None) != (st.parent is None):
+                    raise ValueError(f"{role}[{i}] ({st.topic}): a TF stream needs both "
+                                     "parent and frame")
+        return self
+
+
+class Hdf5Spec(_Strict):
+    """Keys (relative to one demo/episode group) of a ``format: hdf5`` source; ``None`` takes
+    the detected layout's default."""
+
+    layout: Literal["auto", "robomimic", "aloha", "maniskill"] = "auto"
+    state: list[str] | None = None
+    action: list[str] | None = None
+    cameras: dict[str, str] | None = None  # camera name -> image key
+    fps: float | None = Field(default=None, gt=0)
+    task: str | None = None
+
+
 class VLMSpec(_Strict):
     """An OpenAI-compatible chat endpoint. The key is read from ``api_key_env``."""
 
@@ -180,12 +241,14 @@ class VLMSpec(_Strict):
 
 class SourceConfig(_Strict):
     name: Annotated[str, Field(pattern=r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")]
-    format: Literal["lerobot", "maniskill"]
+    format: Literal["lerobot", "maniskill", "mcap", "hdf5"]
     path: str | None = None
     preset: str | None = None
     field_map: FieldMap | None = None
     thresholds: Thresholds = Field(default_factory=Thresholds)
     sim: SimSpec | None = None
+    mcap: McapSpec | None = None  # format: mcap
+    hdf5: Hdf5Spec | None = None  # format: hdf5
     vlm: VLMSpec | None = None
     main_camera: str | None = None  # video key that decides step boundaries
     propagate_max_distance: float | None = None  # None: use the cluster's own radius
@@ -198,6 +261,10 @@ class SourceConfig(_Strict):
             raise ValueError("needs a preset name or a field_map")
         if self.format == "lerobot" and not self.path:
             raise ValueError("path: a lerobot source needs the dataset directory")
+        if self.format in ("mcap", "hdf5") and not self.path:
+            raise ValueError(f"path: a {self.format} source needs a file or directory")
+        if self.format == "mcap" and self.mcap is None:
+            raise ValueError("mcap: a mcap source needs its topic map (mcap: {state: [...]})")
         return self
 
 
@@ -207,11 +274,120 @@ class DTWSpec(_Strict):
     w_grip: float = 100.0
     threads: int | None = None
     plots_top_tasks: int = 3
+    # the dendrogram cut (docs/dedupe.md, "Clusters"): nested (default) or the SPEC's paper
+    cut: Literal["nested", "paper"] = "nested"
+    nested_gap: float = Field(1.5, gt=0)
+    min_cluster_size: int = Field(3, ge=1)
 
 
 class ReviewSpec(_Strict):
     database_url: str | None = None  # default: sqlite under the data root
     lease_minutes: float = 20.0
+
+
+class HeldOutSpec(_Strict):
+    """Episodes never trained on (in no mixture). Sim variants and task names are read from
+    the generated dataset's ground truth; ``tasks`` also matches a source's task string."""
+
+    variants: list[str] = Field(default_factory=lambda: ["left_to_right_zone"])
+    tasks: list[str] = Field(default_factory=list)  # env id, task name or task string
+    episodes: list[str] = Field(default_factory=list)  # "<source>/<episode_index>"
+
+
+class BenchSplitSpec(_Strict):
+    """The benchmark split: episodes held out of every training mixture (RoboFine-Bench
+    items come from these). An episode is in it when listed in ``episodes`` or when the
+    hash of ``salt`` + its id falls below ``fraction`` (stable: adding episodes never moves
+    one in or out). ``finevla_pipeline.mixtures.bench_split(cfg)`` gives the ids."""
+
+    fraction: float = Field(default=0.1, ge=0.0, lt=1.0)
+    episodes: list[str] = Field(default_factory=list)
+    salt: str = "finevla-bench"
+
+
+class TrainSpec(_Strict):
+    """``train:``: what the FG:Raw training mixtures (SPEC §9) are built from. The policy and
+    evaluation settings live in their own nested models next to these fields."""
+
+    sources: list[str] = Field(default_factory=list)  # empty: every configured source
+    fg_set: Literal["representatives", "verified"] = "representatives"
+    ratios: list[str] = Field(default_factory=lambda: list(_ratio_keys()))
+    mode: Literal["sampling", "pairing"] = "sampling"
+    seed: int = 0
+    held_out: HeldOutSpec = Field(default_factory=HeldOutSpec)
+    bench_split: BenchSplitSpec = Field(default_factory=BenchSplitSpec)
+    epoch_draws: int | None = Field(default=None, gt=0)  # None: one draw per frame
+
+    @field_validator("ratios")
+    @classmethod
+    def _ratios(cls, v: list[str]) -> list[str]:
+        from finevla_pipeline.mixtures.ratios import parse_ratio
+
+        for key in v:
+            parse_ratio(key)
+        if len(set(v)) != len(v):
+            raise ValueError(f"ratios must be unique, got {v}")
+        return v
+
+
+def _ratio_keys() -> tuple[str, ...]:
+    from finevla_pipeline.mixtures.ratios import RATIO_KEYS
+
+    return RATIO_KEYS
+
+
+class BenchModelSpec(_Strict):
+    """One answerer of RoboFine-Bench (a ``bench_predictions`` partition): an
+    OpenAI-compatible VLM (``kind: vlm`` with ``vlm:``) or a baseline that needs no model
+    (``signal``: the signal annotator's own slots; ``facts``: the upper bound; ``chance``)."""
+
+    name: Annotated[str, Field(pattern=r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")]
+    kind: Literal["vlm", "signal", "facts", "chance"]
+    vlm: VLMSpec | None = None
+
+    @model_validator(mode="after")
+    def _check(self) -> BenchModelSpec:
+        if self.kind == "vlm" and self.vlm is None:
+            raise ValueError(f"model {self.name!r}: kind vlm needs a vlm: endpoint")
+        if self.kind != "vlm" and self.vlm is not None:
+            raise ValueError(f"model {self.name!r}: kind {self.kind} takes no vlm: endpoint")
+        return self
+
+
+def _default_bench_models() -> list[BenchModelSpec]:
+    return [BenchModelSpec(name=k, kind=k) for k in ("signal", "facts", "chance")]
+
+
+class BenchSpec(_Strict):
+    """``bench:``: RoboFine-Bench (SPEC §8). Episodes come from ``train.bench_split``."""
+
+    sources: list[str] = Field(default_factory=list)  # empty: every configured source
+    seed: int = 0  # option shuffling / yes-no coins (with the question id)
+    max_episodes: int | None = Field(default=None, gt=0)  # per source
+    models: list[BenchModelSpec] = Field(default_factory=_default_bench_models)
+    judges: list[Literal["structured", "llm"]] = Field(default_factory=lambda: ["structured"])
+    judge_vlm: VLMSpec | None = None  # the LLM judge's endpoint (judges: [.., llm])
+    caption_aggregate: Literal["sample_mean", "pooled"] = "sample_mean"
+    match_threshold: float = Field(default=0.72, gt=0, le=1)  # MiniLM cosine, free text
+    partial_threshold: float = Field(default=0.55, gt=0, le=1)
+
+    @model_validator(mode="after")
+    def _check(self) -> BenchSpec:
+        names = [m.name for m in self.models]
+        if dup := sorted({n for n in names if names.count(n) > 1}):
+            raise ValueError(f"models: names must be unique, repeated: {dup}")
+        if "llm" in self.judges and self.judge_vlm is None:
+            raise ValueError("judges: 'llm' needs judge_vlm (an OpenAI-compatible endpoint)")
+        if self.partial_threshold > self.match_threshold:
+            raise ValueError(f"partial_threshold ({self.partial_threshold}) > match_threshold "
+                             f"({self.match_threshold})")
+        return self
+
+    def model(self, name: str) -> BenchModelSpec:
+        for m in self.models:
+            if m.name == name:
+                return m
+        raise KeyError(f"no bench model {name!r}; known: {[m.name for m in self.models]}")
 
 
 class Config(_Strict):
@@ -220,6 +396,8 @@ class Config(_Strict):
     dtw: DTWSpec = Field(default_factory=DTWSpec)
     vlm: VLMSpec | None = None  # global default endpoint; a source's own wins
     review: ReviewSpec = Field(default_factory=ReviewSpec)
+    train: TrainSpec = Field(default_factory=TrainSpec)
+    bench: BenchSpec = Field(default_factory=BenchSpec)
     config_path: str | None = None  # filled by load_config
     # load_config(strict=False): sources set aside (name -> error) and every source's name
     _invalid_sources: dict[str, str] = PrivateAttr(default_factory=dict)
@@ -244,6 +422,19 @@ class Config(_Strict):
         if dup:
             raise ValueError(f"source names must be unique, repeated: {dup}")
         return v
+
+    @model_validator(mode="after")
+    def _train_sources(self) -> Config:
+        known = [s.name for s in self.sources]
+        unknown = [n for n in self.train.sources if n not in known]
+        if unknown:
+            raise ValueError(f"train.sources: unknown source(s) {unknown}; known: {known}")
+        return self
+
+    def train_sources(self) -> list[SourceConfig]:
+        """The sources the mixtures are built from (``train.sources``; empty: all)."""
+        names = self.train.sources or [s.name for s in self.sources]
+        return [self.source(n) for n in names]
 
     # -- helpers -------------------------------------------------------------------
     @property

@@ -19,6 +19,7 @@ ASSET_MODULES = [
     "finevla_pipeline.assets.dedupe",
     "finevla_pipeline.assets.review",
     "finevla_pipeline.assets.annotate",
+    "finevla_pipeline.assets.mixtures",
 ]
 
 
@@ -54,10 +55,15 @@ dedupe_k8s = dg.define_asset_job(
     partitions_def=source_partitions, executor_def=k8s_job_executor,
     description="The dedupe stages, one Kubernetes pod per step (dagster-k8s).")
 
+# The training mixtures, one run per ratio partition (reads every training source's tables).
+training_mixtures_job = dg.define_asset_job(
+    "training_mixtures_job", selection=dg.AssetSelection.assets("training_mixtures"),
+    description="FG:Raw training mixtures (one ratio partition) and their FG-fraction check.")
+
 defs = dg.Definitions(
     assets=_collect("ASSETS"),
     asset_checks=_collect("CHECKS"),
     sensors=_collect("SENSORS"),
-    jobs=[finevla_main, finevla_dask, dedupe_dask, dedupe_k8s],
+    jobs=[finevla_main, finevla_dask, dedupe_dask, dedupe_k8s, training_mixtures_job],
     resources={"finevla": FineVLAResource()},
 )
