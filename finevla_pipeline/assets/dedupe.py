@@ -94,7 +94,8 @@ def _figure_md(paths: list[tuple[str, str]]) -> dg.MetadataValue:
 
 @dg.asset(partitions_def=source_partitions, group_name="dedupe", kinds={"scipy", "parquet"},
           deps=[dtw_distances],
-          description="Average-linkage clusters per task, k at the largest relative gap.")
+          description="Average-linkage clusters per task: the largest relative gap, then "
+                      "nested cuts inside each cluster (dtw.cut: nested | paper).")
 def trajectory_clusters(context: dg.AssetExecutionContext, finevla: FineVLAResource
                         ) -> dg.MaterializeResult:
     # matplotlib + scikit-learn take ~1.5 s to import: only this asset needs them
@@ -104,7 +105,7 @@ def trajectory_clusters(context: dg.AssetExecutionContext, finevla: FineVLAResou
     _, episodes = _canonical(root, src.name, frames=False)  # the frames are not needed here
     mats = read_matrices(root.dtw_dir(src.name))
     with timed() as t:
-        members, summary = cluster_tasks(mats, episodes)
+        members, summary = cluster_tasks(mats, episodes, spec=cfg.dtw)
         path = write_parquet(members, root.clusters(src.name))
         figures = []
         for tm in sorted(mats, key=lambda m: (-len(m.episode_ids), m.task_id))[
@@ -121,12 +122,15 @@ def trajectory_clusters(context: dg.AssetExecutionContext, finevla: FineVLAResou
                                  f"{tm.task} (N={len(pos)}, k={int(labels.max()) + 1})")
             figures.append((tm.task_id, str(png)))
     for s in summary:
-        context.log.info(f"{s['task_id']}: n={s['n']} k={s['k']} sizes={s['sizes']} ({s['rule']})")
+        context.log.info(f"{s['task_id']}: n={s['n']} k={s['k']} (paper cut: {s['k_paper']}) "
+                         f"sizes={s['sizes']} ({s['rule']})")
     return dg.MaterializeResult(metadata={
         "tasks": len(summary), "episodes": members.height,
         "clusters": int(members.select(pl.col("cluster").n_unique()).item())
         if members.height else 0,
+        "cut": cfg.dtw.cut,
         "k_per_task": {s["task_id"]: s["k"] for s in summary},
+        "k_per_task_paper_cut": {s["task_id"]: s["k_paper"] for s in summary},
         "cluster_sizes": {s["task_id"]: s["sizes"] for s in summary},
         "path": dg.MetadataValue.path(str(path)),
         "plots": [p for _, p in figures], "figures": _figure_md(figures),

@@ -1,8 +1,21 @@
 """Agglomerative clustering of one task's DTW matrix (SPEC §4).
 
-Average linkage (scipy) on the condensed matrix; ``k`` is chosen at the largest relative gap
-``(h[i+1] − h[i]) / h[i]`` between consecutive merge heights, ignoring gaps whose lower
-height is zero. Edge cases, each with its reason in :class:`Clustering`:
+Average linkage (scipy) on the condensed matrix. Two cut rules (``ClusterSpec.cut``):
+
+- ``paper`` (SPEC §4): ``k`` at the largest relative gap ``(h[i+1] − h[i]) / h[i]`` between
+  consecutive merge heights, ignoring gaps whose lower height is a duplicate height (at most
+  ``dup_rtol`` × the largest height: exact and near-exact copies merge there, and a 1e-8
+  height would otherwise read as an enormous gap).
+- ``nested`` (default): the paper cut, then inside each cluster, recursively, the largest
+  relative gap of its own dendrogram among the cuts that leave at least two sub-clusters of
+  ``min_size`` members; the cluster splits there when that gap is at least ``nested_gap``.
+  One global cut finds one level of structure: a failed-grasp retry (gripper weight 100)
+  dwarfs the 45–90 deg differences between grasp strategies, so the paper cut stops at
+  retry / no retry. On planted strategies (``benchmarks/bench_cluster_rules.py``) the
+  largest admissible gap inside a single strategy stayed below 1.0 and between strategies
+  above 3; ``nested_gap = 1.5`` sits between.
+
+Edge cases, each with its reason in :class:`Clustering`:
 
 - 1 trajectory: one cluster.
 - 2 trajectories: one cluster (a single merge height has no gap to compare; both become
@@ -17,10 +30,29 @@ index, so they are stable for a given matrix.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 from scipy.cluster.hierarchy import fcluster, linkage
 from scipy.spatial.distance import squareform
+
+
+@dataclass(frozen=True)
+class ClusterSpec:
+    """How a task's dendrogram is cut (``dtw:`` in the config: ``cut``, ``nested_gap``,
+    ``min_cluster_size``)."""
+
+    cut: Literal["nested", "paper"] = "nested"
+    nested_gap: float = 1.5
+    min_size: int = 3
+    dup_rtol: float = 1e-6
+
+    def __post_init__(self) -> None:
+        if self.cut not in ("nested", "paper"):
+            raise ValueError(f"ClusterSpec.cut must be 'nested' or 'paper', got {self.cut!r}")
+        if not self.nested_gap > 0 or self.min_size < 1:
+            raise ValueError(f"ClusterSpec: nested_gap ({self.nested_gap}) must be > 0 and "
+                             f"min_size ({self.min_size}) >= 1")
 
 
 @dataclass(frozen=True)
@@ -44,14 +76,15 @@ def check_matrix(M: np.ndarray, what: str = "distance matrix") -> np.ndarray:
     return M
 
 
-def choose_cut(heights: np.ndarray) -> tuple[int | None, str]:
-    """Index ``i`` of the merge after which to cut (k = N − (i+1)), or None for one cluster."""
+def choose_cut(heights: np.ndarray, dup_tol: float = 0.0) -> tuple[int | None, str]:
+    """Index ``i`` of the merge after which to cut (k = N − (i+1)), or None for one cluster.
+    Heights ``<= dup_tol`` are duplicate merges: never the lower side of a gap."""
     h = np.asarray(heights, np.float64)
     if h.size < 2:
         return None, "fewer than 3 trajectories: one cluster"
     lower, upper = h[:-1], h[1:]
-    valid = lower > 0
-    if np.count_nonzero(h > 0) < 2 or not valid.any():
+    valid = lower > dup_tol
+    if np.count_nonzero(h > dup_tol) < 2 or not valid.any():
         return None, "fewer than two positive merge heights: one cluster"
     gaps = np.where(valid, (upper - lower) / np.where(valid, lower, 1.0), -np.inf)
     i = int(np.argmax(gaps))
@@ -68,8 +101,48 @@ def _relabel(raw: np.ndarray) -> np.ndarray:
     return np.asarray([remap[int(v)] for v in raw], np.int64)
 
 
-def cluster_matrix(M: np.ndarray) -> Clustering:
-    """Cluster one task's N×N DTW matrix."""
+def _dup_tol(heights: np.ndarray, spec: ClusterSpec) -> float:
+    return spec.dup_rtol * float(heights.max()) if heights.size else 0.0
+
+
+def admissible_cut(Z: np.ndarray, spec: ClusterSpec) -> tuple[float, np.ndarray | None]:
+    """Largest relative gap of one dendrogram among the cuts leaving at least two clusters
+    of ``spec.min_size`` members (lower height above the duplicate tolerance), and its
+    labels; ``(0.0, None)`` when no cut qualifies."""
+    h = Z[:, 2]
+    n = h.size + 1
+    if n < 2 * spec.min_size:
+        return 0.0, None
+    tol = _dup_tol(h, spec)
+    best, labels = 0.0, None
+    for i in range(n - 2):
+        lo, hi = h[i], h[i + 1]
+        if lo <= tol or (hi - lo) / lo <= best:
+            continue
+        lab = fcluster(Z, t=0.5 * (lo + hi), criterion="distance")
+        if np.count_nonzero(np.bincount(lab) >= spec.min_size) >= 2:
+            best, labels = float((hi - lo) / lo), lab
+    return best, labels
+
+
+def _refine(M: np.ndarray, members: np.ndarray, spec: ClusterSpec, depth: int = 0
+            ) -> list[np.ndarray]:
+    """``members`` split recursively while their own admissible gap passes ``nested_gap``."""
+    if members.size < 2 * spec.min_size or depth >= 8:
+        return [members]
+    sub = M[np.ix_(members, members)]
+    gap, lab = admissible_cut(linkage(squareform(sub, checks=False), method="average"), spec)
+    if lab is None or gap < spec.nested_gap:
+        return [members]
+    out: list[np.ndarray] = []
+    for g in np.unique(lab):
+        out.extend(_refine(M, members[lab == g], spec, depth + 1))
+    return out
+
+
+def cluster_matrix(M: np.ndarray, spec: ClusterSpec | None = None) -> Clustering:
+    """Cluster one task's N×N DTW matrix with ``spec``'s cut rule (default: nested)."""
+    spec = spec or ClusterSpec()
     M = check_matrix(M)
     n = M.shape[0]
     if n == 0:
@@ -78,12 +151,22 @@ def cluster_matrix(M: np.ndarray) -> Clustering:
         return Clustering(np.zeros(1, np.int64), 1, np.zeros(0), None, "one trajectory")
     Z = linkage(squareform(M, checks=False), method="average")
     heights = Z[:, 2].copy()
-    i, rule = choose_cut(heights)
-    if i is None:
-        return Clustering(np.zeros(n, np.int64), 1, heights, None, rule)
-    cut = 0.5 * (heights[i] + heights[i + 1])
-    labels = _relabel(fcluster(Z, t=cut, criterion="distance"))
-    return Clustering(labels, int(labels.max()) + 1, heights, float(cut), rule)
+    i, rule = choose_cut(heights, _dup_tol(heights, spec))
+    cut = None if i is None else float(0.5 * (heights[i] + heights[i + 1]))
+    top = (np.ones(n, np.int64) if cut is None
+           else fcluster(Z, t=cut, criterion="distance"))
+    if spec.cut == "paper":
+        labels = _relabel(top)
+        return Clustering(labels, int(labels.max()) + 1, heights, cut, f"paper: {rule}")
+    raw = np.zeros(n, np.int64)
+    parts = [p for g in np.unique(top) for p in _refine(M, np.flatnonzero(top == g), spec)]
+    for k, p in enumerate(parts):
+        raw[p] = k
+    labels = _relabel(raw)
+    k = int(labels.max()) + 1
+    extra = len(parts) - len(np.unique(top))
+    return Clustering(labels, k, heights, cut, f"nested: {rule}; {extra} nested split(s) "
+                                               f"at gap >= {spec.nested_gap:g}")
 
 
 def medoid(M: np.ndarray, members: np.ndarray) -> int:

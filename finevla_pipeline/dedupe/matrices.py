@@ -19,7 +19,7 @@ import numpy as np
 import polars as pl
 
 from finevla_pipeline.config import DTWSpec, FieldMap
-from finevla_pipeline.dedupe.cluster import cluster_matrix
+from finevla_pipeline.dedupe.cluster import ClusterSpec, cluster_matrix
 from finevla_pipeline.dedupe.dtw import distance_matrix
 from finevla_pipeline.dedupe.representatives import MEMBER_SCHEMA, member_table, quality_scores
 from finevla_pipeline.dedupe.sequences import task_sequences
@@ -103,20 +103,31 @@ def read_matrices(directory: Path) -> list[TaskMatrix]:
     return [read_matrix(p) for p in sorted(directory.glob("*.npz"))]
 
 
+def cluster_spec(spec: DTWSpec | None) -> ClusterSpec:
+    if spec is None:
+        return ClusterSpec()
+    return ClusterSpec(cut=spec.cut, nested_gap=spec.nested_gap, min_size=spec.min_cluster_size)
+
+
 def cluster_tasks(matrices: list[TaskMatrix], episodes_df: pl.DataFrame,
-                  large_from: int = 10) -> tuple[pl.DataFrame, list[dict]]:
-    """Member table of every task (MEMBER_SCHEMA) and a per-task summary."""
+                  large_from: int = 10, spec: DTWSpec | None = None
+                  ) -> tuple[pl.DataFrame, list[dict]]:
+    """Member table of every task (MEMBER_SCHEMA) and a per-task summary; the summary also
+    gives k under the SPEC's paper cut on the same matrix (``k_paper``)."""
+    cspec = cluster_spec(spec)
     by_id = {r["episode_id"]: r for r in episodes_df.to_dicts()}
     frames, summary = [], []
     for tm in matrices:
         rows = [by_id.get(e, {}) for e in tm.episode_ids]
-        cl = cluster_matrix(tm.distances)
+        cl = cluster_matrix(tm.distances, cspec)
+        k_paper = (cl.k if cspec.cut == "paper" else
+                   cluster_matrix(tm.distances, ClusterSpec(cut="paper")).k)
         df = member_table(tm.task, tm.task_id, list(tm.episode_ids), tm.distances, cl,
                           quality_scores(rows), large_from)
         frames.append(df)
         sizes = np.bincount(cl.labels).tolist()
         summary.append({"task_id": tm.task_id, "task": tm.task, "n": len(tm.episode_ids),
-                        "k": cl.k, "sizes": sizes, "rule": cl.rule,
+                        "k": cl.k, "k_paper": k_paper, "sizes": sizes, "rule": cl.rule,
                         "representatives": int(df["is_representative"].sum())})
     if not frames:
         return pl.DataFrame(schema=MEMBER_SCHEMA), summary

@@ -112,3 +112,79 @@ def g1_canonical(dataset: Path, source: str = "g1") -> tuple[pl.DataFrame, pl.Da
     cols = {sl.name: (sl.state.start, sl.state.stop) for sl in fm.slices}
     frames, episodes = canonical_tables(source, eps, [task] * len(eps), cols, fps=30.0)
     return frames, episodes, fm
+
+
+# Planted grasp strategies of one pick task (the shapes of issue 14): a top grasp, a side
+# grasp (approach along +y, hand turned 90 deg about x), a top grasp with the wrist yawed
+# 45 deg, and a top grasp whose first close misses and is retried. Per demo, as in the sim
+# suite's scripts: object position +-3 cm, pre-grasp height 6-14 cm, a constant grasp-yaw
+# slop of up to 8 deg, segment speeds +-20 %. The strategies are separated unevenly (yaw
+# least, retry most), which a single largest-relative-gap cut merges.
+GRASPS = ("top", "side", "yaw", "retry")
+_Q_DOWN = Rotation.from_euler("x", np.pi)  # fingers pointing down
+
+
+def _smooth_path(rng: np.random.Generator, knots: np.ndarray, T: int
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Piecewise-linear path through ``knots`` (K, 3) with per-segment speed jitter, and
+    the knot index reached at each frame (the gripper follows the path's phases)."""
+    seg = rng.uniform(0.8, 1.2, len(knots) - 1)
+    t = np.concatenate([[0.0], np.cumsum(seg)]) / seg.sum()
+    u = np.linspace(0, 1, T) ** rng.uniform(0.85, 1.15)
+    pos = np.stack([np.interp(u, t, knots[:, d]) for d in range(3)], axis=1)
+    return pos, np.searchsorted(t, u, side="right") - 1
+
+
+def grasp_episode(rng: np.random.Generator, kind: str, T: int | None = None
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """(state, action) of one planted grasp, (T, 8): pos, quat xyzw (w >= 0), gripper."""
+    T = T or int(rng.integers(80, 120))
+    obj = np.array([0.5, 0.0, 0.02]) + [*rng.uniform(-0.03, 0.03, 2), 0.0]
+    home = np.array([0.3, 0.0, 0.25]) + rng.normal(0, 0.003, 3)
+    up = obj + [0, 0, rng.uniform(0.06, 0.14)]
+    if kind == "side":
+        pre = obj + [0, 0.12, 0.0]
+        knots = np.stack([home, pre + [0, 0, 0.05], pre, obj, obj, up])
+        hand = _Q_DOWN * Rotation.from_euler("x", np.pi / 2)
+    else:
+        knots = np.stack([home, up, obj, obj, up])
+        hand = _Q_DOWN * Rotation.from_euler("z", np.pi / 4 if kind == "yaw" else 0.0)
+    if kind == "retry":  # first descent lands 5 cm off, closes on nothing, backs off
+        miss = obj + [0.05, 0, 0]
+        knots = np.stack([home, miss + [0, 0, 0.12], miss, miss, miss + [0, 0, 0.1], up, obj,
+                          obj, up])
+    pos, phase = _smooth_path(rng, knots, T)
+    pos += rng.normal(0, 0.0005, (T, 3))
+    yaw0 = rng.uniform(-np.radians(8), np.radians(8))
+    slop = Rotation.from_euler("z", yaw0 + rng.normal(0, 0.01, (T, 1)))
+    q = (slop * hand).as_quat()
+    q *= np.where(q[:, 3:4] < 0, -1.0, 1.0)
+    if kind == "retry":  # closed at the miss, open again, closed on the object
+        g = (phase == 3) | (phase >= 7)
+    else:  # closed from the dwell at the object (second-to-last segment) on
+        g = phase >= len(knots) - 3
+    g = g.astype(float)[:, None]
+    state = np.hstack([pos, q, g])
+    action = np.vstack([state[1:], state[-1:]])
+    return state, action
+
+
+def planted_grasps(per: int = 10, kinds: tuple[str, ...] = ("top", "side", "yaw"),
+                   seed: int = 0, duplicates: int = 0, source: str = "syn"
+                   ) -> tuple[pl.DataFrame, pl.DataFrame, np.ndarray]:
+    """Canonical tables of ``per`` demos per grasp kind (interleaved), plus ``duplicates``
+    exact copies of the first demo; labels are the kind's index in ``GRASPS``."""
+    rng = np.random.default_rng(seed)
+    eps, labels = [], []
+    for kind in kinds:
+        for _ in range(per):
+            eps.append(grasp_episode(rng, kind))
+            labels.append(GRASPS.index(kind))
+    order = rng.permutation(len(eps))
+    eps = [eps[k] for k in order]
+    labels = list(np.asarray(labels)[order])
+    for _ in range(duplicates):
+        eps.append((eps[0][0].copy(), eps[0][1].copy()))
+        labels.append(labels[0])
+    frames, episodes = canonical_tables(source, eps, ["pick the block"] * len(eps))
+    return frames, episodes, np.asarray(labels)

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import polars as pl
 import pytest
-from dedupe_synth import EEF_FIELD_MAP, planted
+from dedupe_synth import EEF_FIELD_MAP, planted, planted_grasps, strategy_episode
 from sklearn.metrics import adjusted_rand_score
 
 from finevla_pipeline.config import DTWSpec
-from finevla_pipeline.dedupe.cluster import choose_cut, cluster_matrix
+from finevla_pipeline.dedupe.cluster import ClusterSpec, choose_cut, cluster_matrix
 from finevla_pipeline.dedupe.matrices import cluster_tasks, compute_task_matrices
 from finevla_pipeline.dedupe.representatives import member_table, n_representatives, quality_scores
 from finevla_pipeline.dedupe.sequences import task_id, task_sequences
@@ -133,3 +133,66 @@ def test_sequences_joint_normalisation_and_tasks() -> None:
     assert [t.task for t in ts] == ["task a", "task b"]
     assert "syn/1" not in ts[1].episode_ids  # rejected episodes are left out
     assert ts[0].cost.w_grip == 7.0 and ts[0].cost.dim == 8 and ts[0].role == "action"
+
+
+def _labels(members: pl.DataFrame, episodes: pl.DataFrame) -> np.ndarray:
+    pos = {e: i for i, e in enumerate(episodes["episode_id"].to_list())}
+    pred = np.zeros(len(pos), np.int64)
+    for r in members.iter_rows(named=True):
+        pred[pos[r["episode_id"]]] = r["cluster_index"]
+    return pred
+
+
+def _matrix(frames: pl.DataFrame, episodes: pl.DataFrame, spec: DTWSpec | None = None
+            ) -> np.ndarray:
+    return compute_task_matrices(frames, episodes, EEF_FIELD_MAP, spec or DTWSpec())[0].distances
+
+
+def test_choose_cut_duplicate_tolerance() -> None:
+    # a near-zero duplicate merge (1e-8) is not the lower side of a gap
+    h = np.array([1e-8, 1.0, 1.1, 1.2, 9.0])
+    assert choose_cut(h)[0] == 0  # without tolerance: the 1e-8 -> 1.0 "gap" wins
+    assert choose_cut(h, dup_tol=1e-6 * h.max())[0] == 3
+
+
+def test_duplicates_never_change_k() -> None:
+    """Exact copies merge at height 0 (the half-chord rotation term) and are ignored by the
+    cut: one copy added to two planted groups of 8 keeps k = 2, ten copies of one sequence
+    are one cluster, and copies never change k of the planted grasp strategies."""
+    rng = np.random.default_rng(3)
+    eps = [strategy_episode(rng, s) for s in (0, 1) for _ in range(8)]
+    from dedupe_synth import canonical_tables
+    for extra in (0, 1, 3):
+        fr, ep = canonical_tables("syn", eps + [eps[0]] * extra, ["t"] * (16 + extra))
+        for cut in ("paper", "nested"):
+            assert cluster_matrix(_matrix(fr, ep), ClusterSpec(cut=cut)).k == 2, (extra, cut)
+    fr, ep = canonical_tables("syn", [eps[5]] * 10, ["t"] * 10)
+    M = _matrix(fr, ep)
+    assert np.all(M == 0.0)
+    assert cluster_matrix(M).k == 1 and cluster_matrix(M, ClusterSpec(cut="paper")).k == 1
+    for seed in (0, 1):
+        base = planted_grasps(per=6, kinds=("top", "side", "yaw", "retry"), seed=seed)
+        dup = planted_grasps(per=6, kinds=("top", "side", "yaw", "retry"), seed=seed,
+                             duplicates=4)
+        assert cluster_matrix(_matrix(*base[:2])).k == cluster_matrix(_matrix(*dup[:2])).k
+
+
+@pytest.mark.parametrize("kinds", [("top", "side", "yaw"), ("top", "side", "yaw", "retry")])
+def test_nested_cut_finds_every_planted_strategy(kinds: tuple[str, ...]) -> None:
+    """Planted grasp strategies, unevenly separated (45 deg yaw << side grasp << retry):
+    the nested cut recovers them (mean ARI over seeds >= 0.95); the paper's single cut
+    merges the strategies under the retry split (benchmarks/bench_cluster_rules.py runs 20
+    seeds: mean ARI 0.99 nested vs 0.32 paper with the retry)."""
+    aris, aris_paper = [], []
+    for seed in range(4):
+        frames, episodes, truth = planted_grasps(per=10, kinds=kinds, seed=seed)
+        members, summary = cluster_tasks(compute_task_matrices(
+            frames, episodes, EEF_FIELD_MAP, DTWSpec()), episodes, spec=DTWSpec())
+        aris.append(adjusted_rand_score(truth, _labels(members, episodes)))
+        paper, _ = cluster_tasks(compute_task_matrices(
+            frames, episodes, EEF_FIELD_MAP, DTWSpec()), episodes, spec=DTWSpec(cut="paper"))
+        aris_paper.append(adjusted_rand_score(truth, _labels(paper, episodes)))
+        assert summary[0]["k_paper"] == int(paper["cluster_index"].max()) + 1
+    assert np.mean(aris) >= 0.95, aris
+    if "retry" in kinds:
+        assert np.mean(aris_paper) < 0.5, aris_paper  # the under-split the nested cut fixes
