@@ -36,3 +36,14 @@ dtw:
   w_pos: 1.0
   w_rot: 1.0
   w_grip: 100.0
+
+# FG:Raw training mixtures (docs/mixtures.md). One policy has one state/action layout, so
+# the default trains on the single-arm suite; `sources: [sim_bimanual]` gives the Arm task
+# (its `left_to_right_zone` variant is the OOD test and is held out by default).
+train:
+  sources: [sim]
+  fg_set: representatives        # or verified (+ propagated cluster members)
+  mode: sampling                 # or pairing
+  seed: 0
+  held_out: {variants: [left_to_right_zone]}
+  bench_split: {fraction: 0.1}   # episodes held out of every mixture for RoboFine-Bench
