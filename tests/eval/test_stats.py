@@ -1,0 +1,74 @@
+"""Statistics of trial tables: closed-form Wilson values, S on constructed tables, the
+paired bootstrap, the per-factor summary."""
+
+from __future__ import annotations
+
+import numpy as np
+import polars as pl
+import pytest
+
+from finevla_policy.eval.stats import paired_bootstrap, steerability, summarize, wilson
+
+
+def test_wilson_closed_form():
+    r = wilson(5, 10)
+    assert r.rate == 0.5
+    assert r.lo == pytest.approx(0.2366, abs=1e-4) and r.hi == pytest.approx(0.7634, abs=1e-4)
+    z = wilson(0, 10)
+    assert z.lo == 0.0 and z.hi == pytest.approx(0.2775, abs=1e-4)
+    assert wilson(10, 10).hi == pytest.approx(1.0) and wilson(10, 10).lo == pytest.approx(0.7225, abs=1e-4)
+    assert np.isnan(wilson(0, 0).rate)
+
+
+def _trials(follow_a, follow_b, task="FineVLA-Color-v1", pair=("red", "blue"),
+            factor="colour", credit=1.0) -> pl.DataFrame:
+    rows = []
+    for e, (fa, fb) in enumerate(zip(follow_a, follow_b)):
+        for v, f in zip(pair, (fa, fb)):
+            rows.append({"trial_id": f"{task}/{v}/{e}", "task": task, "task_name": "color",
+                         "variant": v, "factor": factor, "ood": False, "episode": e,
+                         "scene_seed": 100 + e, "mode": "fg", "guidance": 1.0,
+                         "instruction": v, "pair": "|".join(pair), "steps": 10,
+                         "seconds": 1.0, "success_end": bool(f), "success_once": bool(f),
+                         "credit": credit if f else 0.25, "critical_done": bool(f),
+                         "followed": bool(f), "reading": "", "subgoals": "[]",
+                         "policy_seconds": 0.1, "env_seconds": 0.9, "error": ""})
+    return pl.DataFrame(rows)
+
+
+def test_steerability_perfect_blind_and_inverted():
+    rng = np.random.default_rng(0)
+    assert steerability(_trials([1] * 8, [1] * 8), ("red", "blue"), rng)["S"] == 1.0
+    # ignores language: in every scene it does the same thing for A and B
+    blind = steerability(_trials([1, 0] * 4, [0, 1] * 4), ("red", "blue"), rng)
+    assert blind["S"] == 0.0 and blind["lo"] <= 0.0 <= blind["hi"]
+    inverted = steerability(_trials([0] * 8, [0] * 8), ("red", "blue"), rng)
+    assert inverted["S"] == -1.0
+
+
+def test_paired_bootstrap_sees_a_real_difference_and_no_difference():
+    a = _trials([0, 1, 0, 0, 1, 0, 0, 0] * 3, [0, 0, 1, 0, 0, 0, 1, 0] * 3)
+    b = _trials([1] * 24, [1, 1, 1, 0] * 6)
+    d = paired_bootstrap(a, b)
+    assert d["diff"] > 0.5 and d["lo"] > 0 and d["p_le_0"] == 0.0
+    same = paired_bootstrap(a, a)
+    assert same["diff"] == 0.0 and same["lo"] == 0.0 == same["hi"]
+
+
+def test_summary_per_factor_and_ood():
+    t = pl.concat([_trials([1, 1, 0, 1], [1, 0, 1, 1]),
+                   _trials([1, 1, 1, 1], [0, 0, 0, 0], task="FineVLA-Rotate-v1",
+                           pair=("cw", "ccw"), factor="rotation")])
+    ood = t.head(2).with_columns(pl.lit("FineVLA-Arm-v1").alias("task"),
+                                 pl.lit("left_to_right_zone").alias("variant"),
+                                 pl.lit(True).alias("ood"), pl.lit("arm").alias("factor"),
+                                 pl.lit(None, pl.String).alias("pair"),
+                                 pl.lit(False).alias("followed"))
+    s = summarize(pl.concat([t, ood]))
+    (g,) = s["groups"]
+    assert g["factors"]["colour"]["followed"]["rate"] == 0.75
+    assert g["factors"]["colour"]["S"] == pytest.approx(0.5)
+    assert g["factors"]["rotation"]["S"] == pytest.approx(0.0)
+    assert g["ood"]["n"] == 2 and g["ood"]["followed"]["rate"] == 0.0
+    assert "arm" not in g["factors"]  # OOD trials are reported apart, not as the ID factor
+    assert [r["ood"] for r in g["tasks"]].count(True) == 1
