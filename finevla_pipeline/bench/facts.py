@@ -219,7 +219,7 @@ def _final_level(f: _Facts, steps: list[dict[str, Any]], target: str,
         f.add("final_configuration", "pose", _pose_value(fin["pose"]), "pose",
               f"At the end the {name} is {fin['pose']}.", None, whole,
               ev + ".final_configuration.pose")
-    f.add("final_configuration", "attachment", fin["attachment"], "",
+    f.add("final_configuration", "attachment", fin["attachment"], "attachment",
           f"At the end the {name} is {fin['attachment']}.", None, whole,
           ev + ".final_configuration.attachment")
     others = _other_effects(steps)

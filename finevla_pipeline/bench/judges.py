@@ -88,19 +88,22 @@ def align_steps(gt_prims: Sequence[str], caption: Sequence[str]) -> list[int | N
     """For each GT step, the caption step that covers it (monotone, max matches) or None."""
     found = [PRIMITIVE.found(c) for c in caption]
     K, n = len(gt_prims), len(caption)
-    best = np.zeros((K + 1, n + 1), dtype=int)
+
+    def gain(k: int, i: int) -> float:  # a match, plus a bonus for a step naming few actions
+        return 1.0 + 0.1 / len(found[i]) if gt_prims[k] in found[i] else 0.0
+
+    best = np.zeros((K + 1, n + 1))
     for k in range(1, K + 1):
         for i in range(1, n + 1):
-            hit = int(gt_prims[k - 1] in found[i - 1])
-            best[k, i] = max(best[k - 1, i] + hit, best[k, i - 1])
+            best[k, i] = max(best[k - 1, i] + gain(k - 1, i - 1), best[k, i - 1])
     out: list[int | None] = [None] * K
     k, i = K, n
     while k > 0 and i > 0:
-        hit = int(gt_prims[k - 1] in found[i - 1])
-        if hit and best[k, i] == best[k - 1, i] + 1:
+        g = gain(k - 1, i - 1)
+        if g and np.isclose(best[k, i], best[k - 1, i] + g):
             out[k - 1] = i - 1
             k -= 1
-        elif best[k, i] == best[k, i - 1]:
+        elif np.isclose(best[k, i], best[k, i - 1]):
             i -= 1
         else:
             k -= 1
@@ -150,19 +153,26 @@ class StructuredJudge:
             return _number_label(f, ctx), ctx
         if f.vocab:
             return _closed_label(f.vocab, f.value, ctx), ctx
-        return self._free_label(f.value, ctx)
+        return self._free_label(f, ctx)
 
-    def _free_label(self, value: str, ctx: str) -> tuple[str, str]:
+    def _free_label(self, f: AtomicFact, ctx: str) -> tuple[str, str]:
+        """Similarity of each caption sentence with the fact: the larger of MiniLM's cosine
+        with the fact sentence and the fuzzy containment of the fact's value (rapidfuzz)."""
+        from rapidfuzz import fuzz
+
         sents = sentences(ctx)
         if self.embedder is None:
             self.embedder = MiniLMEmbedder()
-        emb = self.embedder.embed([value] + sents)
-        sims = emb[1:] @ emb[0]
+        claim = f.text.split(": ", 1)[-1]
+        emb = self.embedder.embed([claim] + sents)
+        cos = emb[1:] @ emb[0]
+        sims = [max(float(c), fuzz.partial_ratio(f.value.lower(), s.lower()) / 100.0)
+                for c, s in zip(cos, sents, strict=True)]
         j = int(np.argmax(sims))
-        s, sent = float(sims[j]), sents[j]
+        s, sent = sims[j], sents[j]
         if s < self.partial_threshold:
             return "omission", ""
-        if _antonym(value, sent):
+        if _antonym(f.value, sent):
             return "contradiction", sent
         return ("match" if s >= self.match_threshold else "partial"), sent
 
@@ -203,6 +213,9 @@ def _number_label(f: AtomicFact, ctx: str) -> str:
     want = float(f.value)
     low = ctx.lower()
     if f.slot == "attempt_count":
+        said = _attempts_said(low)
+        if said is not None:
+            return "match" if said == want else "contradiction"
         retry = bool(_RETRY.search(low))
         if want > 1:
             return "match" if retry else "omission"
@@ -212,6 +225,16 @@ def _number_label(f: AtomicFact, ctx: str) -> str:
         return "omission"
     err = min(abs(x - want) for x in nums)
     return "match" if err <= 22.5 else ("partial" if err <= 45 else "contradiction")
+
+
+def _attempts_said(low: str) -> float | None:
+    from finevla_pipeline.bench.vocab import NUMBER_WORDS
+
+    m = re.search(r"\b(\d+|one|two|three|four|five)\s+(?:grasp\s+)?attempts?\b", low)
+    if not m:
+        return None
+    w = m.group(1)
+    return float(w) if w.isdigit() else float(NUMBER_WORDS[w])
 
 
 def _antonym(value: str, sentence: str) -> bool:

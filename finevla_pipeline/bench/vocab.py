@@ -55,7 +55,7 @@ PRIMITIVE = _v("primitive", {
     "retry": ("retr(?:y|ies|ying)", "tries again", "re-?attempts?", "backs? off"),
     "lift": ("lift(?:s|ing)?", "raises?", "picks? up"),
     "carry": ("carr(?:y|ies|ying)", "transports?", "moves? (?:it|the \\w+(?: \\w+)?) (?:to|toward|towards|over)"),
-    "lower": ("lowers? (?:it|the \\w+)", "puts? (?:it )?down", "sets? (?:it )?down", "places?"),
+    "lower": ("lower(?:s|ing)?", "puts? (?:it )?down", "sets? (?:it )?down", "places?"),
     "release": ("releases?", "opens? the gripper", "lets? go", "drops?", "opens? (?:its |the )?fingers"),
     "retreat": ("retreats?", "withdraws?", "moves? away", "moves? (?:back )?up(?:ward)? and away",
                 "backs? away"),
@@ -158,6 +158,11 @@ FAILURE = _v("failure", {
     "drop": ("drops?", "falls?"),
 })
 
+ATTACHMENT = _v("attachment", {
+    "held in the gripper": ("held", "in the gripper", "still holding", "still grasped"),
+    "free": ("free", "released", "lets? go", "no longer held", "rests? on"),
+})
+
 MOTION = _v("motion", {
     "static": ("static", "stationary", "does not move", "fixed", "stays still"),
     "moving": ("moving", "moves", "drives", "rolls"),
@@ -165,7 +170,7 @@ MOTION = _v("motion", {
 
 VOCABS: dict[str, Vocab] = {v.name: v for v in (
     PRIMITIVE, ARM, END_EFFECTOR, DIRECTION, ROTATION, APPROACH, GRIPPER, COLOUR, CATEGORY,
-    RELATION, POSE, EFFECT, FAILURE, MOTION)}
+    RELATION, POSE, EFFECT, FAILURE, ATTACHMENT, MOTION)}
 
 NUMBER_WORDS = {"zero": 0, "none": 0, "one": 1, "once": 1, "two": 2, "twice": 2, "three": 3,
                 "thrice": 3, "four": 4, "five": 5, "six": 6, "seven": 7, "eight": 8,
