@@ -29,6 +29,12 @@ from finevla_pipeline.config import FieldMap
 
 AXES = (("forward", "backward"), ("left", "right"), ("up", "down"))
 ROT_AXES = ("forward", "lateral", "vertical")
+BODY_PARTS = ("head", "neck", "torso", "waist", "trunk")  # slice arms that are not arms
+
+
+def is_body_part(actor: str) -> bool:
+    """A head/neck/torso slice (``arm: head``): it moves, but it is not an arm."""
+    return any(part in actor.lower() for part in BODY_PARTS)
 
 
 @dataclass(frozen=True)
@@ -47,6 +53,10 @@ class KinParams:
     retry_max_transport_m: float = 0.03
     min_joint_rad: float = 0.05  # joint-space motion below this norm is noise
     approach_m: float = 0.03  # approach direction: the last this-much of travel before contact
+    let_go_window_s: float = 3.0  # a release's measured opening is looked for this long
+    put_down_min_s: float = 0.4  # joint-only: the last joint-direction run this long is the put-down
+    onto_xy_m: float = 0.03  # a release within this of another object's start xy ...
+    onto_dz_m: float = 0.025  # ... and this far above it sets the target down on top of it
 
 
 @dataclass(frozen=True)
@@ -78,6 +88,8 @@ class EpisodeSignals:
     arms: dict[str, ArmSignals]
     base: np.ndarray | None = None  # Float["T D"] base pose/joints when the source has one
     objects: dict[str, str] = field(default_factory=dict)  # privileged names: {"target": ...}
+    # privileged start positions (m, base frame) of the other objects: {"blue cube": (x, y, z)}
+    landmarks: dict[str, tuple[float, float, float]] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -104,15 +116,18 @@ class KStep:
     coordination: str | None = None
     target: str | None = None
     effector: str = "gripper"
-    empty: bool = False  # a release that opens a gripper which was not closed on anything
+    empty: bool = False  # an opening (``open``) or closing (``close``) with nothing in hand
+    onto: str | None = None  # place/release: the object the target was set down on top of
 
 
 # --------------------------------------------------------------------------- signals
 
 
-def signals_from_frames(frames: pl.DataFrame, field_map: FieldMap, objects: dict | None = None
-                        ) -> EpisodeSignals:
-    """Build :class:`EpisodeSignals` from one episode's rows of ``canonical/<s>/frames.parquet``."""
+def signals_from_frames(frames: pl.DataFrame, field_map: FieldMap, objects: dict | None = None,
+                        landmarks: dict | None = None) -> EpisodeSignals:
+    """Build :class:`EpisodeSignals` from one episode's rows of ``canonical/<s>/frames.parquet``.
+
+    ``objects``/``landmarks``: privileged names and other objects' start positions (sim)."""
     if frames.height == 0:
         raise ValueError("no canonical frames for this episode")
     eid = str(frames["episode_id"][0])
@@ -142,7 +157,8 @@ def signals_from_frames(frames: pl.DataFrame, field_map: FieldMap, objects: dict
             d["effector"] = "hand" if "hand" in sl.name or width > 2 else "gripper"
     arms = {a: ArmSignals(arm=a, **d) for a, d in sorted(parts.items())}
     ts = frames["timestamp"].to_numpy().astype(np.float64)
-    return EpisodeSignals(eid, ts, arms, base, dict(objects or {}))
+    marks = {str(k): tuple(float(x) for x in v[:3]) for k, v in (landmarks or {}).items()}
+    return EpisodeSignals(eid, ts, arms, base, dict(objects or {}), marks)
 
 
 def _smooth(x: np.ndarray, n: int) -> np.ndarray:
@@ -210,7 +226,22 @@ def grip_events(arm: ArmSignals, ts: np.ndarray, p: KinParams) -> list[GripEvent
             closed = False
             events.append(GripEvent(arm.arm, "open", _onset(g, t, hi_v, -1), 0))
     meas = arm.gripper if arm.gripper is not None else g
+    events = [replace(e, start=_let_go(meas, ts, e.start, p)) if e.kind == "open" else e
+              for e in events]
     return [replace(e, stop=_settle(meas, ts, e.start, p)) for e in events]
+
+
+def _let_go(meas: np.ndarray, ts: np.ndarray, onset: int, p: KinParams) -> int:
+    """Where a measured opening has covered half its swing: the hand lets go there, not at
+    the command's onset (a slow teleoperated opening starts seconds before the fingers
+    leave the object)."""
+    end = int(np.searchsorted(ts, ts[onset] + p.let_go_window_s))
+    seg = meas[onset:max(end, onset + 1)]
+    lo_v, hi_v = float(np.min(meas)), float(np.max(meas))
+    drop = float(seg[0] - seg.min())
+    if drop < 0.25 * max(hi_v - lo_v, 1e-9):
+        return onset
+    return onset + int(np.argmax(seg <= seg[0] - 0.5 * drop))
 
 
 def _onset(g: np.ndarray, t: int, ref: float, sign: int) -> int:
@@ -301,8 +332,46 @@ def _split_by_direction(a: int, b: int, cls: np.ndarray, min_len: int) -> list[t
 class _Piece:
     start: int
     stop: int
-    kind: str  # "motion" | "close" | "open"
+    kind: str  # "motion" | "close" | "open" | "close_empty" | "open_empty"
     arm: str
+
+
+def classify_events(events: list[GripEvent], sig: EpisodeSignals, p: KinParams
+                    ) -> list[_Piece]:
+    """Gripper events as pieces: a grasp (``close``), a release (``open``), or an empty
+    hand opening (``open_empty``: nothing held) or closing (``close_empty``: after the arm
+    let go of what it carried, with no later release, back near its start pose: the hand
+    returning to rest, not a grasp on the object)."""
+    out: list[_Piece] = []
+    held: dict[str, int | None] = {}  # arm -> frame of the grasp it holds
+    released: dict[str, int] = {}  # arm -> frame of its last grasp that carried something
+    for k, e in enumerate(events):
+        kind, g = e.kind, held.get(e.arm)
+        if e.kind == "open":
+            if g is None:
+                kind = "open_empty"
+            elif _transport(sig, e.arm, g, e.start) >= p.retry_max_transport_m:
+                released[e.arm] = g
+            held[e.arm] = None
+        elif e.arm in released and _returning(sig, e, released[e.arm], events[k + 1:]):
+            kind = "close_empty"
+        else:
+            held[e.arm] = e.start
+        out.append(_Piece(e.start, e.stop, kind, e.arm))
+    return out
+
+
+def _returning(sig: EpisodeSignals, e: GripEvent, grasp: int, later: list[GripEvent]) -> bool:
+    """The close releases nothing later and happens nearer the arm's start pose than the
+    pose where it grasped before."""
+    if any(x.arm == e.arm and x.kind == "open" for x in later):
+        return False
+    arm = sig.arms[e.arm]
+    x = arm.eef[:, :3] if arm.eef is not None else arm.joints
+    if x is None:
+        return True
+    here = x[min(e.stop, len(x)) - 1]
+    return float(np.linalg.norm(here - x[0])) < float(np.linalg.norm(here - x[grasp]))
 
 
 def segment(sig: EpisodeSignals, p: KinParams) -> tuple[list[_Piece], dict[str, np.ndarray]]:
@@ -316,7 +385,7 @@ def segment(sig: EpisodeSignals, p: KinParams) -> tuple[list[_Piece], dict[str, 
         moving |= moving_mask(speeds[a], floor, p)
     events = sorted((e for s in sig.arms.values() for e in grip_events(s, ts, p)),
                     key=lambda e: e.start)
-    pieces = [_Piece(e.start, e.stop, e.kind, e.arm) for e in events]
+    pieces = classify_events(events, sig, p)
     busy = np.zeros(len(ts), bool)
     for e in events:
         busy[e.start:e.stop] = True
@@ -392,6 +461,10 @@ def _holding(events: list[_Piece], arm: str, t: int) -> bool:
     return state
 
 
+_EVENT_STEP = {"close": ("grasp", "closing"), "open": ("release", "opening"),
+               "close_empty": ("close", "closing"), "open_empty": ("open", "opening")}
+
+
 def _significant(arm: ArmSignals, a: int, b: int, p: KinParams) -> bool:
     """Did the arm really move in ``[a, b)`` (not sensor noise)?"""
     if arm.eef is not None:
@@ -415,11 +488,10 @@ def label_pieces(sig: EpisodeSignals, pieces: list[_Piece], speeds: dict[str, np
         arm_sig = sig.arms[q.arm]
         base = {"start": q.start, "stop": q.stop, "start_s": float(ts[q.start]),
                     "end_s": float(ts[q.stop - 1]), "actors": (q.arm,), "target": target}
-        if q.kind in ("close", "open"):
-            prim, g = ("grasp", "closing") if q.kind == "close" else ("release", "opening")
-            empty = q.kind == "open" and not _holding(events, q.arm, q.start - 1)
+        if q.kind in _EVENT_STEP:
+            prim, g = _EVENT_STEP[q.kind]
             steps.append(KStep(primitive=prim, gripper_state=g, effector=arm_sig.effector,
-                               empty=empty, **base))
+                               empty=q.kind.endswith("_empty"), **base))
             continue
         # facts over the piece extended into the still frames around it (slow tails count)
         a = pieces[k - 1].stop if k > 0 else 0
@@ -464,7 +536,7 @@ def _primitive(holding: bool, nxt: _Piece | None, prv: _Piece | None, facts: dic
         return "move"
     if nxt is not None and nxt.kind == "close":
         return "approach"
-    if prv is not None and prv.kind == "open":
+    if prv is not None and prv.kind in ("open", "close_empty"):
         return "retreat"
     if has_eef and lead in ("forward", "backward", "left", "right") and done \
             and done[-1].primitive == "approach":
@@ -571,14 +643,17 @@ def _body(steps: list[KStep], sig: EpisodeSignals, p: KinParams) -> list[KStep]:
     out = []
     for s in steps:
         base = None
-        if sig.base is not None:
-            d = float(np.max(np.abs(sig.base[s.stop - 1] - sig.base[s.start])))
+        if sig.base is not None:  # over at least half a second (short gripper steps)
+            b = max(s.stop, int(np.searchsorted(sig.timestamps, s.start_s + 0.5)))
+            b = min(b, len(sig.timestamps))
+            d = float(np.max(np.abs(sig.base[b - 1] - sig.base[s.start])))
             base = "moving" if d > 0.02 else "static"
         coord = None
-        if len(s.actors) > 1:
-            holds = [a for a in s.actors if _still(sig, a, s)]
+        limbs = [a for a in s.actors if not is_body_part(a)]
+        if len(limbs) > 1:
+            holds = [a for a in limbs if _still(sig, a, s)]
             gripping = s.primitive in ("grasp", "release")
-            coord = ("stabilize_and_act" if holds and len(holds) < len(s.actors)
+            coord = ("stabilize_and_act" if holds and len(holds) < len(limbs)
                      and not gripping else "simultaneous")
         out.append(replace(s, base=base, coordination=coord))
     return out
@@ -592,6 +667,58 @@ def _still(sig: EpisodeSignals, arm: str, s: KStep) -> bool:
     return float(np.linalg.norm(x[s.stop - 1] - x[s.start])) < 0.01
 
 
+def _onto(steps: list[KStep], sig: EpisodeSignals, p: KinParams) -> list[KStep]:
+    """A release over another object's start position, above it: set down on top of it
+    (named on the place step just before, else on the release)."""
+    out = list(steps)
+    for i, s in enumerate(out):
+        arm = sig.arms[s.actors[0]]
+        if s.primitive != "release" or s.empty or s.failure or arm.eef is None:
+            continue
+        tcp = arm.eef[s.start, :3]
+        under = [n for n, xyz in sig.landmarks.items()
+                 if np.hypot(tcp[0] - xyz[0], tcp[1] - xyz[1]) < p.onto_xy_m
+                 and tcp[2] - xyz[2] > p.onto_dz_m]
+        if not under:
+            continue
+        j = i - 1 if i > 0 and out[i - 1].primitive == "place" else i
+        out[j] = replace(out[j], onto=under[0])
+    return out
+
+
+def _put_down(steps: list[KStep], sig: EpisodeSignals, p: KinParams) -> list[KStep]:
+    """Joint-only arms: the last carrying motion before a release ends with a put-down;
+    split it off where the dominant joint's direction last changes (no up/down from
+    joint space, so the split follows the joints)."""
+    out: list[KStep] = []
+    fps = (len(sig.timestamps) - 1) / max(float(sig.timestamps[-1] - sig.timestamps[0]), 1e-6)
+    for i, s in enumerate(steps):
+        arm = sig.arms[s.actors[0]]
+        nxt = steps[i + 1] if i + 1 < len(steps) else None
+        if s.primitive != "move" or s.gripper_state != "closed" or arm.eef is not None \
+                or arm.joints is None or nxt is None or nxt.primitive != "release":
+            out.append(s)
+            continue
+        cls = _joint_class(arm.joints, sig.timestamps, max(1, round(p.smooth_s * fps)))
+        runs = _split_by_direction(s.start, s.stop, cls, max(1, round(p.put_down_min_s * fps)))
+        cut = runs[-1][0] if len(runs) > 1 else s.start
+        ts = sig.timestamps
+        if cut > s.start:
+            out.append(replace(s, stop=cut, end_s=float(ts[cut - 1])))
+        out.append(replace(s, primitive="place", start=cut, start_s=float(ts[cut])))
+    return out
+
+
+def _joint_class(q: np.ndarray, ts: np.ndarray, n: int) -> np.ndarray:
+    """Per frame: 1 + 2 * (dominant joint) + (its direction), 0 when still."""
+    v = _smooth(_rate(q, ts), n)
+    j = np.argmax(np.abs(v), axis=1)
+    pos = v[np.arange(len(v)), j] > 0
+    cls = (1 + 2 * j + pos).astype(np.int16)
+    cls[np.linalg.norm(v, axis=1) < KinParams.joint_speed_floor] = 0
+    return cls
+
+
 def annotate_signals(sig: EpisodeSignals, params: KinParams | None = None) -> list[KStep]:
     """The step skeleton of one episode (see the module docstring)."""
     p = params or KinParams()
@@ -603,4 +730,5 @@ def annotate_signals(sig: EpisodeSignals, params: KinParams | None = None) -> li
     steps = _approach_dirs(steps, sig, p)
     steps = _merge_simultaneous(steps)
     steps = _retries(steps, sig, p)
+    steps = _put_down(_onto(steps, sig, p), sig, p)
     return _body(steps, sig, p)

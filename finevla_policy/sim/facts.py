@@ -103,10 +103,37 @@ def _closing_heading_deg(q: np.ndarray) -> float:
     return math.degrees(math.atan2(y[1], y[0]))
 
 
-def _rotation_deg(q0: np.ndarray, q1: np.ndarray) -> float:
+ROTATION_AXES = ("forward", "lateral", "vertical")  # base frame x, y, z
+
+
+def rotation_about_axis(q0: np.ndarray, q1: np.ndarray) -> tuple[str, float]:
+    """The dominant axis of the TCP's rotation from ``q0`` to ``q1`` (base frame) and the
+    signed angle about it (deg; positive = counterclockwise seen from the axis' positive
+    end: from the front for ``forward``, from the left for ``lateral``, from above for
+    ``vertical``)."""
     from scipy.spatial.transform import Rotation
 
-    return math.degrees((Rotation.from_quat(q1) * Rotation.from_quat(q0).inv()).magnitude())
+    rv = (Rotation.from_quat(q1) * Rotation.from_quat(q0).inv()).as_rotvec()
+    i = int(np.argmax(np.abs(rv)))
+    return ROTATION_AXES[i], math.copysign(math.degrees(float(np.linalg.norm(rv))), rv[i])
+
+
+def _rotation_facts(name: str, tcp0: np.ndarray, tcp1: np.ndarray, dyaw: float
+                    ) -> dict[str, Any]:
+    """Rotation of a step: the yaw (about the vertical, signed angle) for every step, except
+    the Pose task's tilt, which turns about a horizontal axis: that axis, measured, the
+    direction about it and the angle's magnitude."""
+    def words(deg: float) -> str:
+        return "none" if abs(deg) < 10 else ("counter-clockwise" if deg > 0 else "clockwise")
+
+    if name != "tilt":
+        return {"rotation_axis": "vertical", "rotation_direction": words(dyaw),
+                "rotation_angle_deg": round(float(dyaw), 1)}
+    axis, deg = rotation_about_axis(tcp0[3:], tcp1[3:])
+    return {"rotation_axis": axis, "rotation_direction": words(deg),
+            "rotation_angle_deg": round(abs(deg), 1),  # as before: the tilt's magnitude
+            "rotation_description": "tilt about the horizontal closing axis (hand from "
+                                    "pointing down to pointing right)"}
 
 
 def _standing(q: np.ndarray) -> bool:
@@ -186,12 +213,7 @@ def _step_facts(demo: Demo, i: int) -> dict[str, Any]:
             "translation_direction": direction_words(disp),
             "path_shape": m.info.get("path", "arc" if m.name == "approach" and demo.strategy.path == "arc" else "straight"),
             "extent_m": round(float(np.linalg.norm(disp)), 3),
-            "rotation_direction": "none" if abs(dyaw) < 10 else ("counter-clockwise" if dyaw > 0 else "clockwise"),
-            "rotation_angle_deg": round(float(dyaw), 1),
-            **({"rotation_direction": "tilt about the horizontal closing axis (hand from "
-                                      "pointing down to pointing right)",
-                "rotation_angle_deg": round(_rotation_deg(tcp0[3:], tcp1[3:]), 1)}
-               if m.name == "tilt" else {})},
+            **_rotation_facts(m.name, tcp0, tcp1, dyaw)},
         "object_interaction": {"non_target_objects": others or {"none": "no other objects"}},
         "failure_recovery": {"failure_type": m.info.get("failure", "none"),
                              "retry": m.name == "retry" or m.info.get("attempt", 1) > 1,
