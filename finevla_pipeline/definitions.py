@@ -20,6 +20,8 @@ ASSET_MODULES = [
     "finevla_pipeline.assets.review",
     "finevla_pipeline.assets.annotate",
     "finevla_pipeline.assets.mixtures",
+    "finevla_pipeline.assets.evaluate",
+    "finevla_pipeline.assets.report",
 ]
 
 

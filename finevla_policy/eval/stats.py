@@ -50,7 +50,7 @@ def _mean_ci(x: np.ndarray) -> dict:
 
 
 def steerability(df: pl.DataFrame, pair: tuple[str, str], rng: np.random.Generator,
-                 n_boot: int = 1000) -> dict:
+                 n_boot: int = 1000, keep_boot: bool = False) -> dict:
     """S = P(follow A | asked A) + P(follow B | asked B) - 1 over the scenes both variants
     ran in, with a bootstrap 95% interval over those scenes."""
     a, b = (df.filter(pl.col("variant") == v).select("episode", "followed") for v in pair)
@@ -63,7 +63,8 @@ def steerability(df: pl.DataFrame, pair: tuple[str, str], rng: np.random.Generat
     idx = rng.integers(0, len(fa), size=(n_boot, len(fa)))
     boot = fa[idx].mean(axis=1) + fb[idx].mean(axis=1) - 1
     lo, hi = np.quantile(boot, [0.025, 0.975])
-    return {"S": s, "lo": float(lo), "hi": float(hi), "n": int(both.height)}
+    out = {"S": s, "lo": float(lo), "hi": float(hi), "n": int(both.height)}
+    return out | {"boot": boot} if keep_boot else out
 
 
 def _group_stats(g: pl.DataFrame) -> dict:
@@ -85,7 +86,7 @@ def per_task(df: pl.DataFrame, seed: int = 0) -> list[dict]:
                    "ood": False, **_group_stats(ind)}
             if pair.len():
                 a, b = pair[0].split("|")
-                row["steerability"] = steerability(ind, (a, b), rng)
+                row["steerability"] = steerability(ind, (a, b), rng, keep_boot=True)
             rows.append(row)
         for var in sorted(t.filter(pl.col("ood"))["variant"].unique().to_list()):
             o = t.filter(pl.col("variant") == var)
@@ -112,15 +113,25 @@ def summarize(df: pl.DataFrame, seed: int = 0) -> dict:
         task_scores = [r["credit"]["mean"] for r in tasks if not r["ood"]]
         ood_scores = [r["credit"]["mean"] for r in tasks if r["ood"]]
         s_all = [r["steerability"]["S"] for r in tasks if "steerability" in r]
+        s_lo, s_hi = _mean_boot_ci([r["steerability"].pop("boot") for r in tasks
+                                    if "steerability" in r])
         out["groups"].append({
             "mode": mode, "guidance": g, "tasks": tasks, "factors": factors,
             "id": _group_stats(ind), "ood": _group_stats(part.filter(pl.col("ood"))),
             "all": _group_stats(part),
             "score_id": _nanmean(task_scores), "score_ood": _nanmean(ood_scores),
             "score_all": _nanmean(task_scores + ood_scores),
-            "S_mean": _nanmean(s_all),
+            "S_mean": _nanmean(s_all), "S_mean_lo": s_lo, "S_mean_hi": s_hi,
             "follow_factor_mean": _nanmean([v["followed"]["rate"] for v in factors.values()])})
     return out
+
+
+def _mean_boot_ci(boots: list[np.ndarray]) -> tuple[float, float]:
+    """95% interval of the mean S over pairs (pairs resampled independently)."""
+    if not boots:
+        return float("nan"), float("nan")
+    lo, hi = np.quantile(np.mean(np.stack(boots), axis=0), [0.025, 0.975])
+    return float(lo), float(hi)
 
 
 def _nanmean(x: list[float]) -> float:

@@ -1,0 +1,91 @@
+"""The report's tables and plain-sentence findings, computed from the evaluation summaries:
+the per-factor table (paper's real-robot table shape), the FG:Raw curve's shape and the
+issue's targets (FG-only vs raw-only steerability, raw-only S at 0, best mixture success)."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+TASK_ORDER = ("color", "stack", "pose", "approach", "rotate", "arm")
+
+
+def _group(summary: dict, mode: str, guidance: float = 1.0) -> dict | None:
+    return next((g for g in summary["groups"]
+                 if g["mode"] == mode and g["guidance"] == guidance), None)
+
+
+def steer_table(evals: list[dict[str, Any]]) -> dict[str, Any]:
+    """Rows: checkpoint x (mode, guidance); columns: per-task score (subgoal credit x 100),
+    OOD, Avg (ID), Avg (All), mean factor follow rate, mean S."""
+    tasks = [t for t in TASK_ORDER if any(
+        r["task_name"] == t for e in evals for g in e["summary"]["groups"] for r in g["tasks"])]
+    rows = []
+    for e in evals:
+        for g in e["summary"]["groups"]:
+            by = {r["task_name"]: r for r in g["tasks"]}
+            ood = [r for r in g["tasks"] if r["ood"]]
+            rows.append({"checkpoint": f"{e['ratio']} / {e['head']}", "ratio": e["ratio"],
+                         "head": e["head"], "mode": g["mode"], "guidance": g["guidance"],
+                         "cells": [_pct(by[t]["credit"]["mean"]) if t in by else None
+                                   for t in tasks],
+                         "ood": _pct(ood[0]["credit"]["mean"]) if ood else None,
+                         "avg_id": _pct(g["score_id"]), "avg_all": _pct(g["score_all"]),
+                         "follow": _pct(g["follow_factor_mean"]), "S": g["S_mean"],
+                         "S_lo": g.get("S_mean_lo"), "S_hi": g.get("S_mean_hi"),
+                         "success": g["id"]["success"]})
+    return {"tasks": tasks, "rows": rows}
+
+
+def _pct(x: float | None) -> float | None:
+    return None if x is None or (isinstance(x, float) and math.isnan(x)) else 100.0 * x
+
+
+def _by(evals: list[dict], head: str) -> dict[str, dict]:
+    return {e["ratio"]: e["summary"] for e in evals if e["head"] == head}
+
+
+def curve_shape(evals: list[dict[str, Any]], head: str) -> str | None:
+    """One sentence on the FG-instruction subgoal score against the ratio for ``head``."""
+    from finevla_pipeline.mixtures.ratios import RATIO_KEYS
+
+    pts = [(k, _group(s, "fg")["score_id"]) for k, s in _by(evals, head).items()
+           if _group(s, "fg") is not None]
+    pts = sorted(pts, key=lambda p: RATIO_KEYS.index(p[0]))
+    if len(pts) < 3:
+        return f"{head}: {len(pts)} ratio(s) evaluated, too few to see a curve's shape."
+    best = max(pts, key=lambda p: p[1])
+    ends = (pts[0][1], pts[-1][1])
+    if best[0] not in (pts[0][0], pts[-1][0]) and best[1] > max(ends):
+        return (f"{head}: the FG-instruction score peaks inside the sweep at {best[0]} "
+                f"({100 * best[1]:.1f} vs {100 * ends[0]:.1f} at {pts[0][0]} and "
+                f"{100 * ends[1]:.1f} at {pts[-1][0]}): an inverted U like the paper's "
+                "(check the intervals before reading much into it).")
+    return (f"{head}: no inverted U: the best FG-instruction score is at the end of the "
+            f"sweep ({best[0]}, {100 * best[1]:.1f}).")
+
+
+def targets(evals: list[dict[str, Any]], head: str) -> list[dict[str, Any]]:
+    """The issue's targets for ``head`` with measured values and pass/fail."""
+    by = _by(evals, head)
+    out = []
+    fg, raw = by.get("fg_only"), by.get("raw_only")
+    if fg and raw and _group(fg, "fg") and _group(raw, "fg"):
+        d = _group(fg, "fg")["follow_factor_mean"] - _group(raw, "fg")["follow_factor_mean"]
+        out.append({"target": "FG-only beats raw-only on factor follow rate by >= 30 points",
+                    "value": f"{100 * d:+.1f} points", "passed": bool(d >= 0.30)})
+    if raw and _group(raw, "fg"):
+        g = _group(raw, "fg")
+        lo, hi = g.get("S_mean_lo", math.nan), g.get("S_mean_hi", math.nan)
+        out.append({"target": "S of raw-only is within its interval of 0",
+                    "value": f"S = {g['S_mean']:.2f} [{lo:.2f}, {hi:.2f}]",
+                    "passed": bool(lo <= 0 <= hi)})
+    mixes = {k: _group(s, "raw") for k, s in by.items() if k not in ("raw_only", "fg_only")}
+    mixes = {k: g for k, g in mixes.items() if g is not None}
+    if raw and _group(raw, "raw") and mixes:
+        best = max(mixes, key=lambda k: mixes[k]["id"]["success"]["rate"])
+        b, r = mixes[best]["id"]["success"]["rate"], _group(raw, "raw")["id"]["success"]["rate"]
+        out.append({"target": "best mixture's raw-instruction success >= raw-only's",
+                    "value": f"{best}: {100 * b:.1f}% vs raw-only {100 * r:.1f}%",
+                    "passed": bool(b >= r)})
+    return out

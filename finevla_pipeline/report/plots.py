@@ -1,0 +1,127 @@
+"""Report figures as PNG data URIs (matplotlib, Agg): embedded, so the page needs no network."""
+
+from __future__ import annotations
+
+import base64
+import io
+from typing import Any
+
+import numpy as np
+
+from finevla_pipeline.mixtures.ratios import RATIO_KEYS
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def data_uri(png: bytes, mime: str = "image/png") -> str:
+    return f"data:{mime};base64," + base64.b64encode(png).decode("ascii")
+
+
+def _fig_uri(fig) -> str:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
+    _plt().close(fig)
+    return data_uri(buf.getvalue())
+
+
+def words_figure(data: list[dict[str, Any]]) -> str | None:
+    """Mean words per instruction, raw vs FG, per source."""
+    rows = [d for d in data if d.get("raw_words_mean") is not None
+            and d.get("fg_words_mean") is not None]
+    if not rows:
+        return None
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5, 2.6))
+    x = np.arange(len(rows))
+    ax.bar(x - 0.2, [r["raw_words_mean"] for r in rows], 0.4, label="raw")
+    ax.bar(x + 0.2, [r["fg_words_mean"] for r in rows], 0.4, label="fine-grained")
+    ax.set_xticks(x, [r["source"] for r in rows])
+    ax.set_ylabel("words per instruction")
+    ax.legend()
+    fig.tight_layout()
+    return _fig_uri(fig)
+
+
+def dtw_figure(block: dict[str, Any]) -> str:
+    """The dedupe stage's own figure: DTW matrix ordered by cluster + MDS embedding."""
+    from finevla_pipeline.dedupe.plots import cluster_figure
+
+    png = cluster_figure(np.asarray(block["distances"], dtype=np.float64),
+                         np.asarray(block["clusters"]), np.asarray(block["representative"]),
+                         f"{block['source']}: {block['task']}")
+    return data_uri(png)
+
+
+def _curve_points(evals: list[dict[str, Any]], head: str, mode: str, what: str):
+    xs, ys, lo, hi = [], [], [], []
+    for e in evals:
+        if e["head"] != head:
+            continue
+        g = next((g for g in e["summary"]["groups"]
+                  if g["mode"] == mode and g["guidance"] == 1.0), None)
+        if g is None:
+            continue
+        if what == "S":
+            y, a, b = g["S_mean"], g.get("S_mean_lo", np.nan), g.get("S_mean_hi", np.nan)
+        else:
+            r = g["id"]["success"]
+            y, a, b = r["rate"], r["lo"], r["hi"]
+        xs.append(RATIO_KEYS.index(e["ratio"]))
+        ys.append(y)
+        lo.append(y - a)
+        hi.append(b - y)
+    return xs, ys, [lo, hi]
+
+
+def curve_figure(evals: list[dict[str, Any]]) -> str | None:
+    """Success (FG and raw instruction) and steerability S against the FG:Raw ratio."""
+    heads = sorted({e["head"] for e in evals})
+    if not heads:
+        return None
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(heads), figsize=(4.6 * len(heads), 3.2), squeeze=False)
+    for ax, head in zip(axes[0], heads):
+        for mode, what, label in (("fg", "success", "success, FG instruction"),
+                                  ("raw", "success", "success, raw instruction"),
+                                  ("fg", "S", "steerability S (FG)")):
+            xs, ys, err = _curve_points(evals, head, mode, what)
+            if xs:
+                ax.errorbar(xs, ys, yerr=np.abs(np.nan_to_num(err)), marker="o", capsize=3,
+                            label=label)
+        ax.set_xticks(range(len(RATIO_KEYS)), RATIO_KEYS, fontsize=8)
+        ax.set_ylim(-1.05, 1.05)
+        ax.axhline(0, color="grey", lw=0.5)
+        ax.set_title(f"head: {head}", fontsize=10)
+        ax.set_xlabel("FG:Raw")
+    axes[0][0].legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    return _fig_uri(fig)
+
+
+def bench_figure(rows: list[dict[str, Any]]) -> str | None:
+    """VQA strict accuracy per model and dimension (the benchmark's main table)."""
+    vqa = [r for r in rows if r.get("track") == "vqa" and r.get("extraction") == "strict"]
+    if not vqa:
+        return None
+    models = sorted({r["model"] for r in vqa})
+    metrics = sorted({r["metric"] for r in vqa})
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(8, 3))
+    w = 0.8 / len(models)
+    for i, m in enumerate(models):
+        vals = {r["metric"]: r["value"] for r in vqa if r["model"] == m}
+        ax.bar(np.arange(len(metrics)) + i * w, [vals.get(k, np.nan) for k in metrics], w,
+               label=m)
+    ax.set_xticks(np.arange(len(metrics)) + 0.4 - w / 2, metrics, rotation=35, ha="right",
+                  fontsize=7)
+    ax.set_ylabel("VQA accuracy (strict)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return _fig_uri(fig)
