@@ -17,8 +17,12 @@ if TYPE_CHECKING:
 __all__ = ["load_policy"]
 
 
-def load_policy(path: str | Path, device: str = "cpu") -> "SteerablePolicy":
-    """Load a checkpoint folder (model.safetensors, config.json, normalisation stats)."""
+def load_policy(path: str | Path, device: str = "cpu",
+                text_cache_dir: str | Path | None = None) -> "SteerablePolicy":
+    """Load a checkpoint folder (model.safetensors, config.json, normalisation stats).
+    ``text_cache_dir``: read/write instruction features there instead of keeping the
+    encoder's output only in memory."""
     from finevla_policy.inference import SteerablePolicy
 
-    return SteerablePolicy.load(Path(path), device=device)
+    cache = None if text_cache_dir is None else Path(text_cache_dir)
+    return SteerablePolicy.load(Path(path), device=device, text_cache_dir=cache)

@@ -81,7 +81,10 @@ class TextEncoder:
     def __init__(self, max_tokens: int = 128, device: str = "cpu") -> None:
         import torch
         from transformers import AutoModel
+        from transformers.utils import logging as hf_logging
 
+        hf_logging.set_verbosity_error()  # the wheel's checkpoint has an unused position_ids
+        hf_logging.disable_progress_bar()
         self.max_tokens = int(max_tokens)
         self.device = device
         self.tokenizer = load_tokenizer()

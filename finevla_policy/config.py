@@ -1,0 +1,132 @@
+"""Policy and trainer configuration, and the presets ``smoke``, ``cpu`` (default), ``paper``.
+
+Each config validates itself and names both values when two disagree.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+from finevla_policy.text import TEXT_DIM
+
+
+@dataclass
+class PolicyConfig:
+    """Model sizes and chunking. ``head`` selects the action head from the registry;
+    ``head_options`` are that head's own settings (see heads/<name>/configuration_<name>.py).
+    """
+
+    head: str = "oft"
+    d_model: int = 128
+    n_layers: int = 2
+    n_heads: int = 4
+    ff_mult: int = 4
+    dropout: float = 0.0
+    chunk_len: int = 16
+    exec_horizon: int = 8
+    max_text_tokens: int = 128
+    lang_dropout: float = 0.1
+    head_options: dict[str, Any] = field(default_factory=dict)
+    # filled from the training data
+    state_dim: int = 0
+    action_dim: int = 0
+    state_layout: dict[str, list[int]] = field(default_factory=dict)
+    text_dim: int = TEXT_DIM
+
+    def __post_init__(self) -> None:
+        if self.exec_horizon > self.chunk_len:
+            raise ValueError(f"exec_horizon ({self.exec_horizon}) > chunk_len ({self.chunk_len})")
+        if self.chunk_len < 1 or self.exec_horizon < 1:
+            raise ValueError(f"chunk_len ({self.chunk_len}) and exec_horizon "
+                             f"({self.exec_horizon}) must be >= 1")
+        if self.d_model % self.n_heads:
+            raise ValueError(f"d_model ({self.d_model}) is not a multiple of n_heads "
+                             f"({self.n_heads})")
+        if not 0.0 <= self.lang_dropout < 1.0:
+            raise ValueError(f"lang_dropout ({self.lang_dropout}) must be in [0, 1)")
+        from finevla_policy.heads import head_names
+
+        if self.head not in head_names():
+            raise ValueError(f"unknown head {self.head!r}; registered heads: {head_names()}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> PolicyConfig:
+        return cls(**_known(cls, d, "policy config"))
+
+
+@dataclass
+class TrainConfig:
+    steps: int = 3000
+    batch_size: int = 64
+    lr: float = 3e-4
+    weight_decay: float = 1e-4
+    warmup_steps: int = 100
+    min_lr_ratio: float = 0.05
+    grad_clip: float = 1.0
+    seed: int = 0
+    val_fraction: float = 0.1
+    val_every: int = 250
+    val_batches: int = 4
+    checkpoint_every: int = 1000
+    device: str = "cpu"
+    threads: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.warmup_steps > self.steps:
+            raise ValueError(f"warmup_steps ({self.warmup_steps}) > steps ({self.steps})")
+        if self.steps < 1 or self.batch_size < 1:
+            raise ValueError(f"steps ({self.steps}) and batch_size ({self.batch_size}) "
+                             "must be >= 1")
+        if not 0.0 <= self.val_fraction < 1.0:
+            raise ValueError(f"val_fraction ({self.val_fraction}) must be in [0, 1)")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        return cls(**_known(cls, d, "train config"))
+
+
+def _known(cls, d: dict[str, Any], what: str) -> dict[str, Any]:
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(d) - names)
+    if unknown:
+        raise ValueError(f"{what}: unknown field(s) {unknown}; known: {sorted(names)}")
+    return dict(d)
+
+
+PRESETS: dict[str, dict[str, dict[str, Any]]] = {
+    "smoke": {
+        "policy": {"d_model": 32, "n_layers": 1, "n_heads": 2, "chunk_len": 4,
+                   "exec_horizon": 2, "max_text_tokens": 32},
+        "train": {"steps": 30, "batch_size": 16, "warmup_steps": 3, "val_every": 10,
+                  "val_batches": 1, "checkpoint_every": 30},
+    },
+    "cpu": {
+        "policy": {"d_model": 128, "n_layers": 2, "n_heads": 4, "chunk_len": 16,
+                   "exec_horizon": 8},
+        "train": {"steps": 3000, "batch_size": 64},
+    },
+    "paper": {
+        "policy": {"d_model": 512, "n_layers": 8, "n_heads": 8, "chunk_len": 50,
+                   "exec_horizon": 25, "max_text_tokens": 192, "dropout": 0.1},
+        "train": {"steps": 60000, "batch_size": 128, "lr": 1e-4, "warmup_steps": 1000,
+                  "val_every": 1000, "checkpoint_every": 5000, "device": "cuda"},
+    },
+}
+
+
+def preset(name: str, head: str = "oft", policy: dict | None = None,
+           train: dict | None = None) -> tuple[PolicyConfig, TrainConfig]:
+    """The preset's configs with ``policy`` / ``train`` overrides applied."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; presets: {sorted(PRESETS)}")
+    p = {**PRESETS[name]["policy"], "head": head, **(policy or {})}
+    t = {**PRESETS[name]["train"], **(train or {})}
+    return PolicyConfig.from_dict(p), TrainConfig.from_dict(t)

@@ -1,0 +1,9 @@
+"""Flow-matching head: a small DiT denoises the chunk conditioned on the trunk."""
+
+from finevla_policy.heads.flow.configuration_flow import FlowConfig
+from finevla_policy.heads.flow.modeling_flow import FlowHead, interpolate, sample_time
+
+CONFIG_CLASS = FlowConfig
+HEAD_CLASS = FlowHead
+__all__ = ["FlowConfig", "FlowHead", "interpolate", "sample_time", "CONFIG_CLASS",
+           "HEAD_CLASS"]

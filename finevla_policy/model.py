@@ -1,0 +1,148 @@
+"""The steerable policy network: FiLM-conditioned observation encoder, a bidirectional
+transformer trunk over [instruction tokens, observation tokens, H action queries], and a
+registered action head.
+
+Language enters twice, so the policy cannot ignore it: the pooled instruction vector
+FiLM-modulates every observation token, and the instruction's token states sit in the
+trunk's sequence. With probability ``lang_dropout`` a training sample gets the learned
+*null instruction* instead (one null token, a null pooled vector); at inference that null
+branch is the unconditional model of classifier-free guidance.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from finevla_policy.config import PolicyConfig
+from finevla_policy.heads import TrunkOutput, make_head
+
+
+@dataclass
+class Batch:
+    """state: Float[Tensor, "B Ds"] normalised; text: Float[Tensor, "B L 384"];
+    text_mask: Bool[Tensor, "B L"] (True = token); pooled: Float[Tensor, "B 384"];
+    action: Float[Tensor, "B H Da"] normalised targets; valid: Bool[Tensor, "B H"]."""
+
+    state: torch.Tensor
+    text: torch.Tensor
+    text_mask: torch.Tensor
+    pooled: torch.Tensor
+    action: torch.Tensor | None = None
+    valid: torch.Tensor | None = None
+
+    def to(self, device: str | torch.device) -> Batch:
+        return Batch(*(None if v is None else v.to(device) for v in
+                       (self.state, self.text, self.text_mask, self.pooled, self.action,
+                        self.valid)))
+
+
+def state_groups(cfg: PolicyConfig) -> list[tuple[int, int]]:
+    """Slices of the state vector that become one observation token each (the layout's
+    groups in order; the whole vector when there is no layout)."""
+    if not cfg.state_layout:
+        return [(0, cfg.state_dim)]
+    spans = sorted((int(a), int(b)) for a, b in cfg.state_layout.values())
+    if spans[0][0] != 0 or spans[-1][1] != cfg.state_dim or any(
+            s[1] != n[0] for s, n in zip(spans, spans[1:])):
+        raise ValueError(f"state_layout {cfg.state_layout} does not tile [0, {cfg.state_dim})")
+    return spans
+
+
+class ObservationEncoder(nn.Module):
+    """One token per state group: Linear -> FiLM(pooled instruction) -> GELU -> Linear."""
+
+    def __init__(self, cfg: PolicyConfig) -> None:
+        super().__init__()
+        self.groups = state_groups(cfg)
+        d = cfg.d_model
+        self.inp = nn.ModuleList(nn.Linear(b - a, d) for a, b in self.groups)
+        self.out = nn.ModuleList(nn.Linear(d, d) for _ in self.groups)
+        self.film = nn.Linear(cfg.text_dim, 2 * d * len(self.groups))
+        nn.init.zeros_(self.film.weight)
+        nn.init.zeros_(self.film.bias)
+        self.act = nn.GELU()
+
+    def forward(self, state: torch.Tensor, pooled: torch.Tensor) -> torch.Tensor:
+        gb = self.film(pooled).view(state.shape[0], len(self.groups), 2, -1)
+        toks = []
+        for i, (a, b) in enumerate(self.groups):
+            h = self.inp[i](state[:, a:b])
+            h = h * (1 + gb[:, i, 0]) + gb[:, i, 1]
+            toks.append(self.out[i](self.act(h)))
+        return torch.stack(toks, dim=1)
+
+
+class SteerableModel(nn.Module):
+    def __init__(self, cfg: PolicyConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        d = cfg.d_model
+        self.text_proj = nn.Linear(cfg.text_dim, d)
+        self.null_token = nn.Parameter(torch.randn(d) * 0.02)
+        self.null_pooled = nn.Parameter(torch.zeros(cfg.text_dim))
+        self.obs = ObservationEncoder(cfg)
+        n_obs = len(self.obs.groups)
+        self.type_emb = nn.Parameter(torch.randn(3, d) * 0.02)  # text, obs, query
+        self.obs_pos = nn.Parameter(torch.randn(n_obs, d) * 0.02)
+        self.queries = nn.Parameter(torch.randn(cfg.chunk_len, d) * 0.02)
+        layer = nn.TransformerEncoderLayer(d, cfg.n_heads, cfg.ff_mult * d, cfg.dropout,
+                                           activation="gelu", batch_first=True,
+                                           norm_first=True)
+        self.trunk = nn.TransformerEncoder(layer, cfg.n_layers, enable_nested_tensor=False)
+        self.norm = nn.LayerNorm(d)
+        self.head = make_head(cfg.head, cfg.head_options, d, cfg.chunk_len, cfg.action_dim)
+
+    def encode(self, batch: Batch, drop: torch.Tensor | None = None) -> TrunkOutput:
+        """Trunk outputs; ``drop`` (Bool[B]) swaps in the null instruction."""
+        text, mask, pooled = batch.text, batch.text_mask, batch.pooled
+        if drop is not None and bool(drop.any()):
+            text, mask, pooled = self._apply_null(text, mask, pooled, drop)
+        b = batch.state.shape[0]
+        t = self.text_proj(text)
+        null_at = ~mask.any(dim=1)  # rows that are the null instruction
+        first = torch.zeros_like(mask)
+        first[:, 0] = null_at
+        t = torch.where(first[..., None], self.null_token.expand_as(t), t)
+        mask = mask | first
+        pooled = torch.where(null_at[:, None], self.null_pooled.expand_as(pooled), pooled)
+        obs = self.obs(batch.state, pooled) + self.obs_pos[None]
+        q = self.queries[None].expand(b, -1, -1)
+        seq = torch.cat([t + self.type_emb[0], obs + self.type_emb[1], q + self.type_emb[2]], 1)
+        pad = torch.cat([~mask, mask.new_zeros(b, obs.shape[1] + q.shape[1])], dim=1)
+        out = self.norm(self.trunk(seq, src_key_padding_mask=pad))
+        return TrunkOutput(out, pad, out[:, -self.cfg.chunk_len:])
+
+    @staticmethod
+    def _apply_null(text, mask, pooled, drop):
+        keep = ~drop
+        return (text * keep[:, None, None], mask & keep[:, None], pooled * keep[:, None])
+
+    def null_batch(self, batch: Batch) -> Batch:
+        """The same observations with the null instruction (for guidance)."""
+        b = batch.state.shape[0]
+        drop = torch.ones(b, dtype=torch.bool, device=batch.state.device)
+        text, mask, pooled = self._apply_null(batch.text[:, :1], batch.text_mask[:, :1],
+                                              batch.pooled, drop)
+        return Batch(batch.state, text, mask, pooled)
+
+    def loss(self, batch: Batch, generator: torch.Generator | None = None) -> torch.Tensor:
+        drop = None
+        if self.training and self.cfg.lang_dropout > 0:
+            u = torch.rand(batch.state.shape[0], generator=generator,
+                           device=batch.state.device)
+            drop = u < self.cfg.lang_dropout
+        return self.head.loss(self.encode(batch, drop), batch.action, batch.valid, generator)
+
+    @torch.no_grad()
+    def sample(self, batch: Batch, guidance: float = 1.0,
+               generator: torch.Generator | None = None) -> torch.Tensor:
+        cond = self.encode(batch)
+        uncond = self.encode(self.null_batch(batch)) if guidance != 1.0 else None
+        return self.head.sample(cond, uncond, guidance, generator)
+
+
+def count_params(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())
