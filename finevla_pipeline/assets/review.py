@@ -36,24 +36,55 @@ def review_queue(context: dg.AssetExecutionContext, finevla: FineVLAResource
         "seconds": t["seconds"]})
 
 
+LABEL_CHECK = "propagated_labels_match_ground_truth"
+
+
 @dg.asset(partitions_def=source_partitions, group_name="review", deps=[review_queue],
+          check_specs=[dg.AssetCheckSpec(LABEL_CHECK, asset="verified_annotations",
+                                         description="No propagated label names a factor "
+                                         "the sim ground truth contradicts (sources with "
+                                         "ground truth; others pass with a note).")],
           description="Approved records only (final steps, per-dimension verdicts, reviewer, "
-                      "time, edit distance) plus propagation to cluster members.")
+                      "time, edit distance) plus propagation to cluster members through the "
+                      "facts gate; label accuracy against the sim ground truth.")
 def verified_annotations(context: dg.AssetExecutionContext, finevla: FineVLAResource
                          ) -> dg.MaterializeResult:
     cfg = finevla.config()
     src = cfg.source(context.partition_key)
     with service.store_session(cfg) as store, timed() as t:
-        df = service.build_verified(store, cfg, src)
+        df, gate_info = service.build_verified_report(store, cfg, src)
         path = write_parquet(df, DataRoot(cfg.root).verified(src.name))
+    accuracy, check = label_accuracy_and_check(cfg, src, df)
     return dg.MaterializeResult(metadata={
-        "path": dg.MetadataValue.path(str(path)), "rows": df.height, "seconds": t["seconds"], "by_provenance": dg.MetadataValue.json(
-            counts_by(df, "provenance")),
+        "path": dg.MetadataValue.path(str(path)), "rows": df.height, "seconds": t["seconds"],
+        "by_provenance": dg.MetadataValue.json(counts_by(df, "provenance")),
         "by_decision": dg.MetadataValue.json(counts_by(df, "decision")),
         "by_reviewer": dg.MetadataValue.json(counts_by(df, "reviewer")),
+        "propagation_gate": dg.MetadataValue.json(gate_info),
+        "label_accuracy": dg.MetadataValue.json(accuracy),
         "mean_edit_distance": float(df["edit_distance"].mean() or 0.0) if df.height else 0.0,
         "preview": md_preview(df.select("episode_id", "provenance", "reviewer", "decision",
-                                        "edit_distance", "dtw_distance", "steps_json"))})
+                                        "edit_distance", "dtw_distance", "propagation_reason",
+                                        "steps_json"))},
+        check_results=[check])
+
+
+def label_accuracy_and_check(cfg, src, df) -> tuple[dict, dg.AssetCheckResult]:
+    """Per provenance, the share of labels whose named factors match the sim ground truth;
+    the check fails when a propagated label contradicts it."""
+    from finevla_pipeline.review.label_facts import label_accuracy
+    from finevla_policy.sim.recording import ground_truth_path, load_ground_truth
+
+    ddir = service.dataset_dir(cfg, src)
+    if src.format != "maniskill" or not ground_truth_path(ddir).is_file():
+        return {"note": "no ground truth for this source"}, dg.AssetCheckResult(
+            check_name=LABEL_CHECK, passed=True, metadata={"note": "no ground truth"})
+    accuracy, bad = label_accuracy(df.to_dicts(), load_ground_truth(ddir))
+    return accuracy, dg.AssetCheckResult(
+        check_name=LABEL_CHECK, passed=not bad, severity=dg.AssetCheckSeverity.ERROR,
+        metadata={"contradicting_propagated": len(bad),
+                  "examples": dg.MetadataValue.json(bad[:20]),
+                  "label_accuracy": dg.MetadataValue.json(accuracy)})
 
 
 class FGExportConfig(dg.Config):

@@ -13,7 +13,6 @@ import polars as pl
 from finevla_pipeline.config import Config, SourceConfig
 from finevla_pipeline.review import oracle
 from finevla_pipeline.review.importer import ImportReport, import_drafts, raw_info
-from finevla_pipeline.review.propagate import verified_table
 from finevla_pipeline.review.store import ReviewStore
 from finevla_pipeline.storage import DataRoot
 
@@ -54,11 +53,19 @@ def import_source(store: ReviewStore, cfg: Config, src: SourceConfig) -> dict[st
 
 
 def build_verified(store: ReviewStore, cfg: Config, src: SourceConfig) -> pl.DataFrame:
-    root = DataRoot(cfg.root)
-    approved = store.decided(src.name, "approved")
-    decided = {it.episode_id for it in approved} | {
-        it.episode_id for it in store.decided(src.name, "rejected")}
-    return verified_table(approved, decided, root.clusters(src.name), src.propagate_max_distance)
+    return build_verified_report(store, cfg, src)[0]
+
+
+def build_verified_report(store: ReviewStore, cfg: Config, src: SourceConfig
+                          ) -> tuple[pl.DataFrame, dict[str, Any]]:
+    """The verified table (propagation through the facts gate, ``review.gate``) and what the
+    gate refused; refused members become review items (the sim oracle reviews them)."""
+    from finevla_pipeline.review.gate import gated_verified
+
+    ddir = dataset_dir(cfg, src)
+    review = (lambda: oracle.review_source(store, src.name, src.format, ddir)) \
+        if src.format == "maniskill" else None
+    return gated_verified(store, cfg, src, ddir, review)
 
 
 def export_dir(cfg: Config, source: str) -> Path:

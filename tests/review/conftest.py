@@ -93,11 +93,30 @@ def write_tables(root: DataRoot, source: str, dataset_dir: Path) -> None:
         "slots_json": [json.dumps(spans)] * N_EPISODES,
         "status": ["ok", "ok", "ok", "failed"], "reason": [None, None, None, "bad json"]}),
         root.drafts(source))
+    write_parquet(pl.concat([canonical_frames(f"{source}/{i}", i, "right" if i == 3 else "left")
+                             for i in range(N_EPISODES)]), root.canonical_frames(source))
     # cluster A: rep 0 with members 2 (close) and 3 (far); cluster B: rep 1 alone
     write_parquet(pl.DataFrame({
         "episode_id": eids, "task": ["t"] * N_EPISODES, "cluster": [0, 1, 0, 0],
         "cluster_size": [3, 1, 3, 3], "is_representative": [True, True, False, False],
         "dist_to_rep": [0.0, 0.0, 0.5, 5.0]}), root.clusters(source))
+
+
+def canonical_frames(eid: str, idx: int, arm: str = "left", frames: int = FRAMES
+                     ) -> pl.DataFrame:
+    """Canonical rows (the g1_inspire_26 field map) of one arm reaching, closing its hand,
+    moving back and opening it; the other arm still (what the facts gate reads)."""
+    t = np.arange(frames)
+    reach = np.clip(t / 8, 0, 1) - np.clip((t - 11) / 7, 0, 1)
+    hand = np.clip((t - 8) / 2, 0, 1) - np.clip((t - 15) / 2, 0, 1)
+    moving = {"arm": np.outer(reach * 0.8, np.ones(7)), "hand": np.outer(hand, np.ones(6))}
+    cols: dict[str, list] = {"episode_id": [eid] * frames, "episode_index": [idx] * frames,
+                             "frame_index": t.tolist(), "timestamp": (t / FPS).tolist()}
+    for side in ("left", "right"):
+        for part, width in (("arm", 7), ("hand", 6)):
+            v = moving[part] if side == arm else np.zeros((frames, width))
+            cols[f"state.{side}_{part}"] = cols[f"action.{side}_{part}"] = v.tolist()
+    return pl.DataFrame(cols)
 
 
 @pytest.fixture

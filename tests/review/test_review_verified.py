@@ -60,6 +60,14 @@ def test_verified_asset_with_propagation(env, dagster_home) -> None:
     assert member["provenance"] == "propagated" and member["dtw_distance"] == 0.5
     assert member["max_distance"] == 1.0 and member["representative_episode_id"] == "g1/0"
     assert member["steps_json"] == rep["steps_json"]
+    # why the member may carry the label: its own signals agree with the representative's
+    assert member["propagation_reason"].startswith("facts agree: ")
+    assert "arm=left" in member["propagation_reason"]
+    mat = out.asset_materializations_for_node("verified_annotations")[0]
+    assert mat.metadata["propagation_gate"].value["refused_members"] == 0
+    checks = out.get_asset_check_evaluations()
+    assert [(c.check_name, c.passed) for c in checks] == [
+        ("propagated_labels_match_ground_truth", True)]  # g1 has no ground truth
 
 
 def test_sensor_requests_run_for_source_with_new_verdict(env) -> None:
@@ -116,7 +124,7 @@ def test_export_is_a_loadable_lerobot_dataset(env, tmp_path) -> None:
 def test_propagation_uses_nearest_verified_representative():
     """Two representatives in one cluster: a member takes the nearest one that is verified,
     with the distance to *that* representative, and stays unlabelled beyond the maximum."""
-    from finevla_pipeline.review.propagate import propagate
+    from finevla_pipeline.review.propagate import GateResult, propagate
 
     clusters = pl.DataFrame({
         "episode_id": ["s/0", "s/1", "s/2", "s/3"],
@@ -130,11 +138,25 @@ def test_propagation_uses_nearest_verified_representative():
     })
     # only s/1 (the farther rep for member s/2) is verified
     rows = [{"episode_id": "s/1", "episode_index": 1, "task": "t", "steps_json": "{}"}]
-    out = propagate(rows, clusters, decided_episodes={"s/1"}, max_distance=1.0)
+    asked = []
+
+    def agreeing_gate_double(rep_row, member):  # a test double of the facts gate
+        asked.append((rep_row["episode_id"], member))
+        return GateResult(True, "facts agree: (test double)")
+
+    out = propagate(rows, clusters, decided_episodes={"s/1"}, max_distance=1.0,
+                    gate=agreeing_gate_double).rows
     assert [r["episode_id"] for r in out] == ["s/2"]
+    assert asked == [("s/1", "s/2")]  # s/3 is beyond the distance: the gate is not asked
     assert out[0]["representative_episode_id"] == "s/1"
     assert out[0]["dtw_distance"] == 0.6  # distance to s/1, not to the nearer unverified s/0
     assert out[0]["provenance"] == "propagated"
+    assert out[0]["propagation_reason"] == "facts agree: (test double)"
+    refusing = propagate(rows, clusters, {"s/1"}, 1.0,
+                         gate=lambda r, m: GateResult(False, "arm: left vs right"))
+    assert refusing.rows == [] and refusing.refused == [
+        {"episode_id": "s/2", "representative_episode_id": "s/1", "dtw_distance": 0.6,
+         "reason": "arm: left vs right"}]
 
 
 def test_sensor_cursor_only_advances_for_requested_sources() -> None:
