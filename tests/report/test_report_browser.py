@@ -1,0 +1,64 @@
+"""The report in a real browser (Debian's chromium, headless, via Playwright), served by
+``finevla_pipeline.report.serve`` on 127.0.0.1: every section is there, every image loads,
+no console error; a full-page screenshot goes to test-artifacts/report.png."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+from report_fixture import build_data_root
+
+from finevla_pipeline.report.collect import collect
+from finevla_pipeline.report.render import write_report
+from finevla_pipeline.report.serve import serve_in_thread
+
+CHROMIUM = Path("/usr/bin/chromium")
+ARTIFACTS = Path(__file__).resolve().parents[2] / "test-artifacts"
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+        "--disable-component-update", "--disable-sync", "--no-first-run"]
+SECTIONS = ("data", "dedupe", "mixtures", "steerability", "bench")
+
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(not CHROMIUM.is_file(),
+                       reason="needs Debian's chromium at /usr/bin/chromium "
+                              "(apt-get install -y chromium); no browser is downloaded"),
+]
+
+
+def test_report_renders_in_chromium(tmp_path):
+    from playwright.sync_api import sync_playwright
+
+    root = build_data_root(tmp_path / "data")
+    write_report(collect(root, ["sim"]), root / "report")
+    srv, url = serve_in_thread(root / "report")
+    os.environ.setdefault("PLAYWRIGHT_BROWSERS_PATH", "0")
+    problems: list[str] = []
+    requests: list[str] = []
+    try:
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=ARGS,
+                                         headless=True)
+            page = browser.new_page(viewport={"width": 1280, "height": 900})
+            page.on("console", lambda m: m.type == "error" and problems.append(m.text))
+            page.on("pageerror", lambda e: problems.append(str(e)))
+            page.on("request", lambda r: requests.append(r.url))
+            page.goto(url, wait_until="load")
+            for sid in SECTIONS:
+                text = page.locator(f"section#{sid}").inner_text()
+                assert "not materialized" not in text.lower() and "No " not in text[:60], sid
+            n_img = page.locator("img").count()
+            broken = page.evaluate("() => [...document.images].filter(i => !i.complete || "
+                                   "i.naturalWidth === 0).map(i => i.alt)")
+            cells = page.locator("section#steerability table.steer tr").count()
+            ARTIFACTS.mkdir(exist_ok=True)
+            page.screenshot(path=str(ARTIFACTS / "report.png"), full_page=True)
+            browser.close()
+    finally:
+        srv.shutdown()
+    assert not problems, problems
+    assert n_img >= 10 and not broken, broken
+    assert cells == 13  # header + 3 ratios x 2 heads x 2 instruction modes
+    assert all(u.startswith("http://127.0.0.1:") or u.startswith("data:") for u in requests)
