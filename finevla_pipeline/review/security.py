@@ -106,12 +106,14 @@ def _recent_failures(s, name: str) -> int:
 def login(store: ReviewStore, name: str, password: str) -> tuple[str, Principal] | None:
     """Check credentials; on success create a session and return (cookie value, principal).
 
-    Every attempt costs one argon2 verification (unknown, inactive and bot accounts are
-    checked against a dummy hash), so the time taken does not tell which names exist.
+    Every attempt costs one argon2 verification (unknown, inactive and bot accounts, and
+    throttled names, are checked against a dummy hash), so the time taken tells neither
+    which names exist nor which are throttled.
     """
     name = name[:64]
     with store.session() as s:
         if _recent_failures(s, name) >= MAX_FAILED_LOGINS:
+            verify_password(_DUMMY_HASH, password)  # same cost: the time tells nothing
             store.audit(s, name, "login_throttled")
             s.commit()
             return None

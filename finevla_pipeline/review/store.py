@@ -350,13 +350,18 @@ class ReviewStore:
         """Record a verdict. ``action``: approve | correct | reject.
 
         Refused (and still recorded as a review + audit entry, nothing lost) when the item's
-        version moved on since ``base_version`` or another reviewer holds the lease.
+        version moved on since ``base_version`` or another reviewer holds the lease; refused
+        with VerdictError and nothing recorded when the note or steps exceed the caps of
+        :func:`check_sizes`.
         """
+        check_sizes(steps, note, verdicts)  # before anything is read or stored
         it = self.item(item_id)
         if it is None:
             raise LookupError(f"no review item {item_id}")
         decision, final, verdicts = _validate(it, action, steps, verdicts, note)
-        dist = edit_distance(it.draft_steps, final) if final is not None else None
+        stale = it.version != base_version or it.status != "pending"
+        # a stale submission is refused below: no edit distance for it
+        dist = edit_distance(it.draft_steps, final) if final is not None and not stale else None
         now = utcnow()
         with self.session() as s:
             lease_ok = (Item.lease_owner.is_(None) | (Item.lease_owner == reviewer)
@@ -409,6 +414,27 @@ class DecisionResult:
     outcome: str
     message: str
     item: Item
+
+
+MAX_NOTE_CHARS = 4000
+MAX_STEPS = 64
+MAX_STEP_CHARS = 2000
+MAX_VERDICTS = 32
+
+
+def check_sizes(steps: dict[str, str] | list[str] | None, note: str,
+                verdicts: dict[str, str]) -> None:
+    """Refuse (VerdictError, nothing stored) notes, step lists and steps over the caps."""
+    if len(note) > MAX_NOTE_CHARS:
+        raise VerdictError(f"note: at most {MAX_NOTE_CHARS} characters, got {len(note)}")
+    texts = list(steps.values()) if isinstance(steps, dict) else list(steps or [])
+    if len(texts) > MAX_STEPS:
+        raise VerdictError(f"steps: at most {MAX_STEPS}, got {len(texts)}")
+    longest = max((len(str(t)) for t in texts), default=0)
+    if longest > MAX_STEP_CHARS:
+        raise VerdictError(f"steps: at most {MAX_STEP_CHARS} characters each, got {longest}")
+    if len(verdicts) > MAX_VERDICTS:
+        raise VerdictError(f"verdicts: at most {MAX_VERDICTS} entries, got {len(verdicts)}")
 
 
 def _validate(it: Item, action: str, steps: dict[str, str] | list[str] | None,

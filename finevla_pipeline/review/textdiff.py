@@ -40,13 +40,10 @@ def tokens(steps: Mapping[str, str]) -> list[str]:
 
 
 def levenshtein(a: Sequence[str], b: Sequence[str]) -> int:
-    prev = list(range(len(b) + 1))
-    for i, x in enumerate(a, 1):
-        cur = [i] + [0] * len(b)
-        for j, y in enumerate(b, 1):
-            cur[j] = min(prev[j] + 1, cur[j - 1] + 1, prev[j - 1] + (x != y))
-        prev = cur
-    return prev[-1]
+    """Word-level Levenshtein distance (rapidfuzz's, over token sequences)."""
+    from rapidfuzz.distance import Levenshtein
+
+    return int(Levenshtein.distance(list(a), list(b)))
 
 
 def edit_distance(draft: Mapping[str, str], final: Mapping[str, str]) -> int:

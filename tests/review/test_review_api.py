@@ -94,10 +94,10 @@ def test_login_list_lease_edit_approve_reject(server) -> None:
 
 
 def test_every_route_refuses_unauthenticated(server) -> None:
-    from finevla_pipeline.review.app import create_app
+    from finevla_pipeline.review.app import create_app, route_table
 
-    routes = [(m, r.path) for r in create_app(server.store).routes if hasattr(r, "methods")
-              for m in r.methods if m in ("GET", "POST")]
+    routes = [(m, path) for m, path in route_table(create_app(server.store))
+              if m in ("GET", "POST")]
     assert len(routes) >= 15
     anon = httpx.Client(base_url=server.url, follow_redirects=False, timeout=20)
     forged = httpx.Client(base_url=server.url, follow_redirects=False, timeout=20,

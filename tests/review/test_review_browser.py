@@ -58,6 +58,10 @@ def test_review_in_browser(server, dagster_home) -> None:
         expect(page.locator("#progress")).to_contain_text("0 / 3")
         page.goto(server.url + "/next")  # the largest cluster's representative comes first
         expect(page.locator("text=g1/0").first).to_be_visible()
+        # the page takes the lease with its own POST (the GET took none)
+        wait_js(page, "document.body.dataset.leased === '1'")
+        assert next(i for i in server.store.queue(status=None)
+                    if i.episode_id == "g1/0").lease_owner == "alice"
         video = page.locator("#video0")
         wait_js(page, "document.querySelector('#video0').readyState >= 2")
         # play: time advances inside the episode's window of the shared mp4
