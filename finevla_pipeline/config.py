@@ -423,17 +423,16 @@ class Config(_Strict):
             raise ValueError(f"source names must be unique, repeated: {dup}")
         return v
 
-    @model_validator(mode="after")
-    def _train_sources(self) -> Config:
-        known = [s.name for s in self.sources]
-        unknown = [n for n in self.train.sources if n not in known]
-        if unknown:
-            raise ValueError(f"train.sources: unknown source(s) {unknown}; known: {known}")
-        return self
-
     def train_sources(self) -> list[SourceConfig]:
-        """The sources the mixtures are built from (``train.sources``; empty: all)."""
+        """The sources the mixtures are built from (``train.sources``; empty: all). Checked
+        here, not at load: a config loaded with ``strict=False`` validates each source on
+        its own, where the other sources' names are unknown."""
         names = self.train.sources or [s.name for s in self.sources]
+        known = [s.name for s in self.sources] + list(getattr(self, "_invalid_sources", {}))
+        unknown = [n for n in names if n not in known]
+        if unknown:
+            raise ConfigError(f"{self.config_path}: train.sources: unknown source(s) "
+                              f"{unknown}; known: {known}")
         return [self.source(n) for n in names]
 
     # -- helpers -------------------------------------------------------------------

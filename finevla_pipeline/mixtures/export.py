@@ -303,7 +303,7 @@ def export_mixture(data_root: str | os.PathLike[str], ratio: str, out: Path,
     """Export the materialized mixture ``ratio`` of one source to ``out`` (replaced
     atomically). ``fg_text_mode="both"`` gives FG rows the task ``"<raw>: <FG>"``."""
     from finevla_pipeline.mixtures.build import load_manifest, mixture_dir
-    from finevla_pipeline.review.export import task_text
+    from finevla_pipeline.mixtures.text import task_text
 
     if fg_text_mode not in ("fg", "both"):
         raise ValueError(f"fg_text_mode must be 'fg' or 'both', got {fg_text_mode!r}")

@@ -18,7 +18,7 @@ from pathlib import Path
 import polars as pl
 
 from finevla_pipeline.config import Config, HeldOutSpec, SourceConfig, TrainSpec
-from finevla_pipeline.review.export import fg_text
+from finevla_pipeline.mixtures.text import fg_text
 from finevla_pipeline.storage import DataRoot
 
 POOL_SCHEMA: dict[str, pl.DataType] = {

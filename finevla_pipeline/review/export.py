@@ -1,4 +1,12 @@
-"""Export verified FG instructions into a LeRobot v3.0 copy of the source dataset.
+"""Export verified FG instructions into a LeRobot v3.0 copy of the *whole* source dataset.
+
+This is the per-source review export (asset ``fg_lerobot_dataset``, ``finevla review
+export``). Training data comes from ``finevla mixtures export``
+(:mod:`finevla_pipeline.mixtures.export`), which folds these modes in as mixtures:
+``raw`` is the ``raw_only`` ratio and ``fg`` the ``fg_only`` ratio (``finevla mixtures
+export --instruction raw|fg|both`` maps them), restricted to the episodes a policy may
+train on (quality gate passed, held-out variants and the bench split left out). The texts
+come from :mod:`finevla_pipeline.mixtures.text`.
 
 LeRobot's own dataset tool (``lerobot.datasets.dataset_tools.add_features``) copies the
 dataset (data, videos, metadata) and adds three per-frame string features next to the
@@ -36,32 +44,15 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 
+from finevla_pipeline.mixtures.text import INSTRUCTION_MODES, fg_text, task_text
 from finevla_pipeline.storage import atomic_dir
+
+__all__ = ["FG_FEATURES", "INSTRUCTION_MODES", "RAW_TASK", "export_fg", "export_fg_atomic",
+           "fg_text", "frame_episode_indices", "task_text"]
 
 FG_FEATURES = ("fg_instruction", "fg_steps_json", "fg_provenance")
 RAW_TASK = "raw_task"
-INSTRUCTION_MODES = ("raw", "fg", "both")
 _STRING = {"dtype": "string", "shape": (1,), "names": None}
-
-
-def fg_text(steps: dict[str, str]) -> str:
-    """``{"Step1": "Reach the cup", ...}`` -> ``"Reach the cup. Grasp its handle."``."""
-    parts = []
-    for text in steps.values():
-        t = " ".join(str(text).split())
-        if t:
-            parts.append(t if t[-1] in ".!?" else t + ".")
-    return " ".join(parts)
-
-
-def task_text(raw: str, fg: str, instruction: str) -> str:
-    """The ``task`` a labelled episode gets under ``instruction`` (see the module docstring)."""
-    if instruction == "raw" or not fg:
-        return raw
-    if instruction == "fg":
-        return fg
-    raw = raw.strip().rstrip(".!?:;")
-    return f"{raw}: {fg}" if raw else fg
 
 
 def _data_column(dataset_root: Path, column: str) -> np.ndarray:
