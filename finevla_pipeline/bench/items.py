@@ -73,7 +73,8 @@ TEMPLATES: dict[tuple[str, str], tuple[str, str]] = {
         "Which way does the gripper rotate {when}, seen from above?",
         "Seen from above, does the gripper rotate {v} {when}?"),
     ("trajectory_orientation", "rotation_angle_deg"): (
-        "By how many degrees does the gripper rotate {when} (to the nearest 45)?", ""),
+        ("By how many degrees does the gripper rotate {when}, rounded to a multiple of "
+        "forty-five?"), ""),
     ("object_interaction", "effect"): ("What happens to the {obj} during the episode?",
                                        "Is the {obj} {v} during the episode?"),
     ("failure_recovery", "failure_type"): ("What goes wrong {when}?",

@@ -23,6 +23,7 @@ count the caption's hallucinated action events (SPEC §8).
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import re
@@ -82,6 +83,12 @@ class MiniLMEmbedder:
             pooled = self._enc.encode(todo).pooled
             self._cache.update({t: pooled[i] for i, t in enumerate(todo)})
         return np.stack([self._cache[t] for t in texts]) if texts else np.zeros((0, 384))
+
+
+@functools.cache
+def shared_embedder() -> MiniLMEmbedder:
+    """One encoder per process (loading it takes seconds)."""
+    return MiniLMEmbedder()
 
 
 def align_steps(gt_prims: Sequence[str], caption: Sequence[str]) -> list[int | None]:
@@ -162,7 +169,7 @@ class StructuredJudge:
 
         sents = sentences(ctx)
         if self.embedder is None:
-            self.embedder = MiniLMEmbedder()
+            self.embedder = shared_embedder()
         claim = f.text.split(": ", 1)[-1]
         emb = self.embedder.embed([claim] + sents)
         cos = emb[1:] @ emb[0]
