@@ -154,9 +154,12 @@ def gated_verified(store: ReviewStore, cfg: Config, src: SourceConfig, dataset_d
             it.episode_id for it in store.decided(src.name, "rejected")}
         df, refused = verified_table(approved, decided, root.clusters(src.name),
                                      src.propagate_max_distance, gate)
+        if attempt == 2:  # after the member reviews: those still without a label
+            info["refused_unreviewed"] = len(refused)
+            break
         info.update(refused_members=len(refused),
                     refused_reasons=[f"{r['episode_id']}: {r['reason']}" for r in refused[:20]])
-        if not refused or attempt == 2:
+        if not refused:
             break
         info["member_items"] = queue_members(store, root, src, gate, refused)
         if review_members is None:

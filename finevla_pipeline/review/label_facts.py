@@ -211,12 +211,22 @@ def truth_facts(rec: EpisodeTruth) -> Facts:
     return Facts(target=_norm_obj(target), arm=arm,
                  approach=_APPROACH_LABEL.get(str(lab.get("approach_direction")), None)
                  if "approach_direction" in lab else _gt_approach(rec),
-                 rotation=None if ang is None else
+                 rotation=_gt_rotation(rec) if ang is None else
                  ("counterclockwise" if float(ang) > 0 else "clockwise"),
                  tilt=None if "final_pose" not in lab else lab["final_pose"] == "upright",
                  base=base.group(1) if base else None,
                  zone=zone.group(1) if zone else None,
                  retry=bool(rec.retry) if rec.retry is not None else attempts > 1)
+
+
+def _gt_rotation(rec: EpisodeTruth) -> str | None:
+    """The held turn of the GT's rotate steps (labels without a rotation angle)."""
+    yaw = sum(float((s.facts.get("trajectory_orientation") or {}).get("rotation_angle_deg")
+                    or 0.0) for s in rec.steps if s.name == "rotate")
+    if not any(s.name == "rotate" for s in rec.steps):
+        return None
+    return "none" if abs(yaw) < MIN_HELD_YAW_DEG else (
+        "counterclockwise" if yaw > 0 else "clockwise")
 
 
 def _gt_approach(rec: EpisodeTruth) -> str | None:
