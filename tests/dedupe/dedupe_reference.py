@@ -34,14 +34,14 @@ def acos_half_chord_ref(r: float) -> float:
 
 
 def half_chord_ref(x: np.ndarray, y: np.ndarray, st: int) -> float:
-    """r = min(||y - x||^2, ||y + x||^2) / 2, clipped to 1 (= 1 - |<x, y>| for unit quats)."""
+    """r = min(||y - x||^2, ||y + x||^2) / 2 (= 1 - |<x, y>| for unit quaternions)."""
     m = p = 0.0
     for d in range(st, st + 4):
         e = float(y[d]) - float(x[d])
         m = m + e * e
         e = float(y[d]) + float(x[d])
         p = p + e * e
-    return min(min(m, p) * 0.5, 1.0)
+    return min(m, p) * 0.5
 
 
 def frame_cost_ref(x: np.ndarray, y: np.ndarray, cost: FrameCost) -> float:

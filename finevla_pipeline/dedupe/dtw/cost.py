@@ -5,7 +5,8 @@ for unit quaternions ``1 − |q_x·q_y| = min(‖q_x − q_y‖², ‖q_x + q_y�
 ``arccos(|q_x·q_y|) = √r · P(1 − r)`` (A&S 4.4.46). The chord is a sum of squared
 elementwise differences, so identical (and sign-flipped) quaternions give ``r = 0`` and a
 cost of exactly 0, where the dot product of a unit quaternion with itself rounds to one ulp
-below 1 and gave ~1e-8 per frame. Elsewhere the values equal the dot form to rounding.
+below 1 and gave ~1e-8 per frame. Elsewhere the values equal the dot form to rounding
+(``r <= 1`` up to an ulp for unit quaternions, so nothing is clipped).
 """
 
 from __future__ import annotations

@@ -4,6 +4,8 @@ intrinsics. Vector width and the L2 square-root policy come from the ``FrameCost
 
 from __future__ import annotations
 
+import math
+
 from llvmlite import ir
 from numba.core import cgutils, types
 from numba.extending import intrinsic
@@ -194,15 +196,15 @@ def _emit_cost(builder, terms, dX, dY, dB, xi_v, yo_v, off_v, xcache=None, *, vw
                     em, ep = builder.fsub(ya, xa), builder.fadd(ya, xa)
                     dm = builder.fmul(em, em) if dm is None else builder.call(fma, [em, em, dm])
                     dp = builder.fmul(ep, ep) if dp is None else builder.call(fma, [ep, ep, dp])
-                r = builder.fmul(builder.select(builder.fcmp_ordered("<", dm, dp), dm, dp),
-                                 splat(0.5))
-                r = builder.select(builder.fcmp_ordered("<", r, one), r, one)
-                a = builder.fsub(one, r)
-                w2 = 2.0 * wt
+                # m = 2r; a = 1 - r in one FMA; sqrt(r) = sqrt(m)·sqrt(1/2), the constant
+                # folded into the polynomial (r <= 1 + ulp for unit quaternions: no clamp)
+                m = builder.select(builder.fcmp_ordered("<", dm, dp), dm, dp)
+                a = builder.call(fma, [m, splat(-0.5), one])
+                w2 = 2.0 * wt * math.sqrt(0.5)
                 pv = splat(_A7 * w2)
                 for coef in (_A6, _A5, _A4, _A3, _A2, _A1, _A0):
                     pv = builder.call(fma, [pv, a, splat(coef * w2)])
-                c = add(c, pv, _vsqrt_lo_ir(builder, r, vt))
+                c = add(c, pv, _vsqrt_lo_ir(builder, m, vt))
             else:
                 raise ValueError(f"fast DTW cost: unsupported term kind {kind}")
         builder.store(c, _lane_ptr(builder, dB, off_v, k, vt), align=8)

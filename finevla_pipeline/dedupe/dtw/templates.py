@@ -73,7 +73,7 @@ def _cost_body_exact(terms: list[tuple[int, int, int, float]]) -> str:
                 lines.append(f"m{t} = {accm}e * e")
                 lines.append(f"e = {ref('Y', d)} + {ref('X', d)}")
                 lines.append(f"p{t} = {accp}e * e")
-            lines.append(f"r{t} = min(min(m{t}, p{t}) * 0.5, 1.0)")
+            lines.append(f"r{t} = min(m{t}, p{t}) * 0.5")
             val = (f"{2.0 * float(wt)!r} * acos_half_chord(r{t})" if kind == T_QUAT
                    else f"{4.0 * float(wt)!r} * math.asin(math.sqrt(r{t} * 0.5))")
         lines.append(f"c = {val}" if t == 0 else f"c = c + {val}")
