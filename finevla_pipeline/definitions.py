@@ -21,6 +21,7 @@ ASSET_MODULES = [
     "finevla_pipeline.assets.annotate",
     "finevla_pipeline.assets.mixtures",
     "finevla_pipeline.assets.evaluate",
+    "finevla_pipeline.assets.bench",
     "finevla_pipeline.assets.report",
 ]
 

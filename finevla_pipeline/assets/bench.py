@@ -5,8 +5,6 @@
 OpenAI-compatible endpoint). The library code is in ``finevla_pipeline.bench``.
 """
 
-from __future__ import annotations
-
 import dagster as dg
 
 from finevla_pipeline.assets.common import FineVLAResource, timed
