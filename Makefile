@@ -53,9 +53,8 @@ python-env: $(UV)
 vulkan:
 	@bash scripts/setup_vulkan.sh
 
-dagster-home:
-	@mkdir -p $(DAGSTER_HOME)
-	@test -f $(DAGSTER_HOME)/dagster.yaml || printf 'telemetry:\n  enabled: false\n' > $(DAGSTER_HOME)/dagster.yaml
+dagster-home: python-env  # telemetry off, run monitoring on; an existing dagster.yaml is kept
+	@$(PY) -m finevla_pipeline.instance $(DAGSTER_HOME) >/dev/null
 
 demo: setup
 	$(PY) scripts/run_demo.py $(DEMO_SOURCES)

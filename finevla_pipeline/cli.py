@@ -8,6 +8,7 @@ import sys
 # subcommand -> (module with ``main(argv) -> int``, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "config": ("finevla_pipeline.cli_config", "validate and show the pipeline config"),
+    "run": ("finevla_pipeline.cli_run", "materialize a partition (full log kept, failing line last)"),
     "sources": ("finevla_pipeline.sources.inspect", "inspect a dataset, ROS 2 bag or HDF5 file"),
     "sim": ("finevla_policy.sim.cli", "generate and render ManiSkill steerability demos"),
     "review": ("finevla_pipeline.review.cli", "reviewer accounts and the review web app"),
@@ -27,6 +28,9 @@ def _usage() -> str:
 
 def main(argv: list[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
+    from finevla_pipeline.instance import ensure_dagster_home
+
+    ensure_dagster_home()  # a missing $DAGSTER_HOME gets the project's dagster.yaml
     if not args or args[0] in ("-h", "--help"):
         print(_usage())
         return 0
