@@ -71,7 +71,7 @@ def run_seed(seed: int, truths, source: str, gate) -> dict:
     for name, g in (("distance_only", lambda r, m: GateResult(True, "distance only")),
                     ("facts_gate", gate)):
         prop = propagate(rows, clusters, set(reps), None, g)
-        acc, bad = label_accuracy(prop.rows, truths)
+        _, bad = label_accuracy(prop.rows, truths)
         out[name] = {"propagated": len(prop.rows), "contradicting": len(bad),
                      "coverage": round(len(prop.rows) / members, 3) if members else None,
                      "examples": bad[:3]}
@@ -94,8 +94,9 @@ def main(argv: list[str] | None = None) -> int:
     res = [run_seed(s, truths, src.name, gate) for s in range(a.seeds)]
     total = {n: {k: sum(r[n][k] for r in res) for k in ("propagated", "contradicting")}
              for n in ("distance_only", "facts_gate")}
-    for n in total:
-        total[n]["coverage"] = round(total[n]["propagated"] / sum(r["members"] for r in res), 3)
+    n_members = sum(r["members"] for r in res)
+    for t in total.values():
+        t["coverage"] = round(t["propagated"] / n_members, 3) if n_members else None
     for r in res:
         print(f"seed {r['seed']}: {r['clusters']} clusters, {r['members']} members | "
               f"distance only {r['distance_only']['contradicting']}/"
