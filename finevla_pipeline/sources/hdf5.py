@@ -147,6 +147,9 @@ class FileInfo:
     layout: str
     task: str | None
     compressed: bool
+    state: list[str]  # the keys every episode of the file is read with
+    action: list[str]
+    cameras: dict[str, str]
 
 
 def _attr_json(g, name: str) -> dict:
@@ -183,9 +186,10 @@ def _read_key(g, key: str, where: str) -> np.ndarray:
         have = ", ".join(sorted(g.keys())) if isinstance(g, h5py.Group) else ""
         what = "a group, not a dataset" if node is not None else "not found"
         raise _Reject(f"key_missing: {where}: {key} {what} (the group has: {have})")
-    arr = node[()]
-    return arr.reshape(len(arr), -1).astype(np.float64) if arr.ndim != 1 else \
-        arr.astype(np.float64)[:, None]
+    arr = np.asarray(node[()], dtype=np.float64)
+    if arr.ndim == 0:
+        raise _Reject(f"key_missing: {where}: {key} is a scalar, not per-frame rows")
+    return arr.reshape(arr.shape[0], int(np.prod(arr.shape[1:], dtype=np.int64)))
 
 
 def _read_vectors(g, keys: list[str], where: str) -> list[np.ndarray]:
@@ -224,10 +228,7 @@ def _lengths(where: str, named: dict[str, int], maniskill: bool) -> int:
 def read_episode(f, group: str, info: FileInfo, spec: Hdf5Spec, label: str) -> Episode:
     g = f[group]
     where = f"{info.path}:{'/' + group.strip('/') if group != '/' else '/'}"
-    d_state, d_action, d_cams = default_keys(g, info.layout)
-    s_keys = spec.state if spec.state is not None else d_state
-    a_keys = spec.action if spec.action is not None else d_action
-    cams = spec.cameras if spec.cameras is not None else d_cams
+    s_keys, a_keys, cams = info.state, info.action, info.cameras
     states = _read_vectors(g, s_keys, where)
     actions = _read_vectors(g, a_keys, where)
     images = {c: _read_images(g, k, where, info.compressed, f) for c, k in cams.items()}
@@ -248,6 +249,16 @@ def read_episode(f, group: str, info: FileInfo, spec: Hdf5Spec, label: str) -> E
                    images={c: v[:n] for c, v in images.items()})
 
 
+def _file_info(f, path: Path, layout: str, first: str, spec: Hdf5Spec) -> FileInfo:
+    """The file's keys: the config's, else the layout's defaults as the first episode shows
+    them (so an episode lacking a key is rejected, not read with other keys)."""
+    d_state, d_action, d_cams = default_keys(f[first], layout)
+    return FileInfo(path, layout, file_task(f, layout, path), bool(f.attrs.get("compress", False)),
+                    spec.state if spec.state is not None else d_state,
+                    spec.action if spec.action is not None else d_action,
+                    spec.cameras if spec.cameras is not None else d_cams)
+
+
 def file_episodes(path: Path, spec: Hdf5Spec, label: str) -> Iterator[Episode | Rejected]:
     import h5py
 
@@ -257,11 +268,11 @@ def file_episodes(path: Path, spec: Hdf5Spec, label: str) -> Iterator[Episode | 
         raise Hdf5SourceError(f"{path}: not a readable HDF5 file: {err}") from None
     with f:
         layout = detect_layout(f, path) if spec.layout == "auto" else spec.layout
-        info = FileInfo(path, layout, file_task(f, layout, path),
-                        bool(f.attrs.get("compress", False)))
         groups = episode_groups(f, layout)
         if not groups:
             yield Rejected(label, f"empty_episode: {path}: no demos in the file")
+            return
+        info = _file_info(f, path, layout, groups[0], spec)
         for group in groups:
             origin = label if group == "/" else f"{label}:{group}"
             try:
