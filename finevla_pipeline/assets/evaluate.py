@@ -97,6 +97,15 @@ def eval_source(cfg: Config, name: str = ""):
     return src
 
 
+def _checkpoint_source(ckpt, cfg: Config) -> str:
+    """The (first) source the checkpoint was trained on, when it is a configured one."""
+    import json
+
+    name = str(json.loads((ckpt / "config.json").read_text()).get("source") or "")
+    name = name.split("+")[0]
+    return name if name in [s.name for s in cfg.sources] else ""
+
+
 def _eval_config(rc: EvalRunConfig):
     from finevla_policy.eval import EvalConfig
 
@@ -127,7 +136,7 @@ def policy_evaluations(context: dg.AssetExecutionContext, config: EvalRunConfig,
     if not (ckpt / "config.json").is_file():
         raise FileNotFoundError(f"{ckpt}: no checkpoint; materialize policy_checkpoints "
                                 f"partition {ratio}|{head} first")
-    src = eval_source(cfg, config.source)
+    src = eval_source(cfg, config.source or _checkpoint_source(ckpt, cfg))
     out = root.root / "eval" / ratio / head
     with timed() as t:
         s = evaluate_checkpoint(policy_factory(ckpt), sim_adapter(cfg.field_map(src)),
