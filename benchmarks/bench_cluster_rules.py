@@ -47,15 +47,14 @@ def planted_rows(seeds: int) -> list[dict]:
 
 
 def sim_rows(data_root: Path, source: str) -> list[dict]:
-    import polars as pl
-
     from finevla_pipeline.dedupe.matrices import read_matrices
-    gt = pl.read_parquet(data_root / "raw" / source / "ground_truth.parquet")
-    truth = {r["episode_id"]: f"{r['variant']}|{r['retry']}" for r in gt.iter_rows(named=True)}
+    from finevla_policy.sim.recording import read_ground_truth
+    gt = read_ground_truth(data_root / "raw" / source / "dataset")
+    truth = {int(r["episode_index"]): f"{r['variant']}|{r['retry']}"
+             for r in gt.iter_rows(named=True)}
     rows = []
     for tm in read_matrices(data_root / "dtw" / source):
-        ids = [e if e in truth else f"sim/{e.rpartition('/')[2]}" for e in tm.episode_ids]
-        y = [truth[e] for e in ids]
+        y = [truth[int(e.rpartition("/")[2])] for e in tm.episode_ids]
         for name, spec in RULES.items():
             cl = cluster_matrix(tm.distances, spec)
             rows.append({"set": f"{source} {tm.task_id}", "rule": name, "k": cl.k,

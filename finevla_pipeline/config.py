@@ -276,8 +276,8 @@ class DTWSpec(_Strict):
     plots_top_tasks: int = 3
     # the dendrogram cut (docs/dedupe.md, "Clusters"): nested (default) or the SPEC's paper
     cut: Literal["nested", "paper"] = "nested"
-    nested_gap: float = Field(1.5, gt=0)
-    min_cluster_size: int = Field(3, ge=1)
+    nested_gap: float = Field(1.25, gt=0)
+    min_cluster_size: int = Field(2, ge=1)
 
 
 class ReviewSpec(_Strict):

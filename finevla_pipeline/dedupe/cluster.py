@@ -11,9 +11,12 @@ Average linkage (scipy) on the condensed matrix. Two cut rules (``ClusterSpec.cu
   ``min_size`` members; the cluster splits there when that gap is at least ``nested_gap``.
   One global cut finds one level of structure: a failed-grasp retry (gripper weight 100)
   dwarfs the 45–90 deg differences between grasp strategies, so the paper cut stops at
-  retry / no retry. On planted strategies (``benchmarks/bench_cluster_rules.py``) the
-  largest admissible gap inside a single strategy stayed below 1.0 and between strategies
-  above 3; ``nested_gap = 1.5`` sits between.
+  retry / no retry. Chosen on planted strategies and the sim suite
+  (``benchmarks/bench_cluster_rules.py``, docs/dedupe.md "Clusters"): inside one planted
+  strategy the largest admissible gap was mostly below 1.25 (2 of 80 groups above 2, where
+  the yaw slop drawn happened to be bimodal), between strategies at least 2.5; the sim's
+  upright/lying split sits at 1.31. Splitting too much costs review work; splitting too
+  little leaves a variant without a representative.
 
 Edge cases, each with its reason in :class:`Clustering`:
 
@@ -43,8 +46,8 @@ class ClusterSpec:
     ``min_cluster_size``)."""
 
     cut: Literal["nested", "paper"] = "nested"
-    nested_gap: float = 1.5
-    min_size: int = 3
+    nested_gap: float = 1.25
+    min_size: int = 2
     dup_rtol: float = 1e-6
 
     def __post_init__(self) -> None:
