@@ -20,6 +20,7 @@ ASSET_MODULES = [
     "finevla_pipeline.assets.review",
     "finevla_pipeline.assets.annotate",
     "finevla_pipeline.assets.mixtures",
+    "finevla_pipeline.assets.train",
     "finevla_pipeline.assets.evaluate",
     "finevla_pipeline.assets.bench",
     "finevla_pipeline.assets.report",
@@ -63,10 +64,16 @@ training_mixtures_job = dg.define_asset_job(
     "training_mixtures_job", selection=dg.AssetSelection.assets("training_mixtures"),
     description="FG:Raw training mixtures (one ratio partition) and their FG-fraction check.")
 
+# Policy training, one run per (ratio, head) partition of policy_checkpoints.
+policy_training_job = dg.define_asset_job(
+    "policy_training_job", selection=dg.AssetSelection.assets("policy_checkpoints"),
+    description="Train one steerable policy (ratio x head) on its training mixture.")
+
 defs = dg.Definitions(
     assets=_collect("ASSETS"),
     asset_checks=_collect("CHECKS"),
     sensors=_collect("SENSORS"),
-    jobs=[finevla_main, finevla_dask, dedupe_dask, dedupe_k8s, training_mixtures_job],
+    jobs=[finevla_main, finevla_dask, dedupe_dask, dedupe_k8s, training_mixtures_job,
+          policy_training_job],
     resources={"finevla": FineVLAResource()},
 )

@@ -18,7 +18,7 @@ __all__ = ["load_policy"]
 
 
 def load_policy(path: str | Path, device: str = "cpu",
-                text_cache_dir: str | Path | None = None) -> "SteerablePolicy":
+                text_cache_dir: str | Path | None = None) -> SteerablePolicy:
     """Load a checkpoint folder (model.safetensors, config.json, normalisation stats).
     ``text_cache_dir``: read/write instruction features there instead of keeping the
     encoder's output only in memory."""

@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +39,7 @@ def save_weights(model: torch.nn.Module, path: Path) -> None:
     state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
     with atomic_path(path) as tmp:
         save_file(state, str(tmp), metadata={"format": FORMAT})
+        os.chmod(tmp, 0o644)  # safetensors re-creates the file with mkstemp's 0600
 
 
 def load_weights(path: Path) -> dict[str, torch.Tensor]:

@@ -11,6 +11,7 @@ branch is the unconditional model of classifier-free guidance.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import torch
@@ -46,7 +47,7 @@ def state_groups(cfg: PolicyConfig) -> list[tuple[int, int]]:
         return [(0, cfg.state_dim)]
     spans = sorted((int(a), int(b)) for a, b in cfg.state_layout.values())
     if spans[0][0] != 0 or spans[-1][1] != cfg.state_dim or any(
-            s[1] != n[0] for s, n in zip(spans, spans[1:])):
+            s[1] != n[0] for s, n in itertools.pairwise(spans)):
         raise ValueError(f"state_layout {cfg.state_layout} does not tile [0, {cfg.state_dim})")
     return spans
 

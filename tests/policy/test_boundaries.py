@@ -16,7 +16,8 @@ REPO = Path(__file__).resolve().parents[2]
 
 def test_import_linter_contract_kept():
     exe = Path(sys.executable).with_name("lint-imports")
-    out = subprocess.run([str(exe)], cwd=REPO, capture_output=True, text=True, timeout=300)
+    out = subprocess.run([str(exe)], cwd=REPO, capture_output=True, text=True, timeout=300,
+                         check=False)
     assert out.returncode == 0, out.stdout + out.stderr
     assert "1 kept, 0 broken" in out.stdout
 
@@ -28,8 +29,8 @@ def test_content_hash_and_episode_id_match_pipeline():
 
 
 def test_generation_spec_dumps_like_sim_spec():
-    kw = dict(tasks=["approach"], episodes_per_variant=2, seed=3, cameras=[], image_size=64,
-              options={"retry_rate": 0.1})
+    kw = {"tasks": ["approach"], "episodes_per_variant": 2, "seed": 3, "cameras": [],
+          "image_size": 64, "options": {"retry_rate": 0.1}}
     assert GenerationSpec(**kw).model_dump(mode="json") == SimSpec(**kw).model_dump(mode="json")
     assert GenerationSpec().model_dump(mode="json") == SimSpec().model_dump(mode="json")
 

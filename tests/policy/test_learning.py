@@ -7,12 +7,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from policy_helpers import opposite_instructions_set, smooth_set
 
 from finevla_policy import load_policy
 from finevla_policy.config import preset
 from finevla_policy.data import EpisodeArrays, ManifestRow, TrainingSet
 from finevla_policy.train import train_policy
-from policy_helpers import opposite_instructions_set, smooth_set
 
 FAST = {"warmup_steps": 10, "val_fraction": 0.0, "batch_size": 32, "lr": 3e-3}
 

@@ -5,5 +5,11 @@ from finevla_policy.heads.flow.modeling_flow import FlowHead, interpolate, sampl
 
 CONFIG_CLASS = FlowConfig
 HEAD_CLASS = FlowHead
-__all__ = ["FlowConfig", "FlowHead", "interpolate", "sample_time", "CONFIG_CLASS",
-           "HEAD_CLASS"]
+__all__ = [
+           "CONFIG_CLASS",
+           "HEAD_CLASS",
+           "FlowConfig",
+           "FlowHead",
+           "interpolate",
+           "sample_time",
+]

@@ -5,4 +5,4 @@ from finevla_policy.heads.oft.modeling_oft import OFTHead
 
 CONFIG_CLASS = OFTConfig
 HEAD_CLASS = OFTHead
-__all__ = ["OFTConfig", "OFTHead", "CONFIG_CLASS", "HEAD_CLASS"]
+__all__ = ["CONFIG_CLASS", "HEAD_CLASS", "OFTConfig", "OFTHead"]

@@ -1,0 +1,75 @@
+"""Policy training asset: ``policy_checkpoints``, multi-partitioned ratio x head (7 x 2),
+downstream of ``training_mixtures``, writing ``policies/<ratio>/<head>/`` (model.safetensors,
+config.json, normalization.json, loss.csv, loss.png, train_state.pt). The model and trainer
+are ``finevla_policy``; the TrainingSet comes from ``finevla_pipeline.train_data``.
+"""
+
+# no "from __future__ import annotations": Dagster reads the run-config annotation
+import dagster as dg
+
+from finevla_pipeline.assets.common import FineVLAResource, timed
+from finevla_pipeline.mixtures.ratios import RATIO_KEYS
+
+HEADS = ("oft", "flow")
+ratio_head_partitions = dg.MultiPartitionsDefinition(
+    {"ratio": dg.StaticPartitionsDefinition(list(RATIO_KEYS)),
+     "head": dg.StaticPartitionsDefinition(list(HEADS))})
+
+
+class TrainRunConfig(dg.Config):
+    """Run config of ``policy_checkpoints``: the preset (smoke | cpu | paper) and overrides
+    (0 / "" = the preset's value)."""
+
+    preset: str = "cpu"
+    steps: int = 0
+    batch_size: int = 0
+    device: str = ""
+    threads: int = 0
+    resume: bool = False
+
+
+def _overrides(rc: TrainRunConfig) -> dict:
+    out = {"steps": rc.steps, "batch_size": rc.batch_size, "device": rc.device,
+           "threads": rc.threads}
+    return {k: v for k, v in out.items() if v}
+
+
+@dg.asset(partitions_def=ratio_head_partitions, group_name="train",
+          deps=[dg.AssetDep("training_mixtures",
+                            partition_mapping=dg.MultiToSingleDimensionPartitionMapping(
+                                partition_dimension_name="ratio"))],
+          kinds={"pytorch", "safetensors"},
+          description="Steerable policy trained on one FG:Raw mixture with one action head "
+                      "(OFT or flow matching): weights, config, normalisation, loss curve.")
+def policy_checkpoints(context: dg.AssetExecutionContext, config: TrainRunConfig,
+                       finevla: FineVLAResource) -> dg.MaterializeResult:
+    from finevla_pipeline.train_data import train_mixture_policy
+
+    keys = context.partition_key.keys_by_dimension
+    ratio, head = keys["ratio"], keys["head"]
+    with timed() as t:
+        res, ts = train_mixture_policy(finevla.config(), ratio, head, config.preset,
+                                       train=_overrides(config), resume=config.resume,
+                                       progress=False)
+    context.log.info(f"policy {ratio}/{head}: {res.steps} steps, train loss "
+                     f"{res.train_loss:.4f}, val {res.val_loss}, {res.steps_per_s:.1f} steps/s")
+    return dg.MaterializeResult(metadata={
+        "path": dg.MetadataValue.path(str(res.out_dir)),
+        "preset": config.preset, "params": res.params, "steps": res.steps,
+        "train_loss": res.train_loss, "val_loss": res.val_loss if res.val_loss is not None
+        else float("nan"), "steps_per_s": round(res.steps_per_s, 2),
+        "samples_per_s": round(res.samples_per_s, 1), "seconds": round(t["seconds"], 1),
+        "episodes": len(ts.episodes), "rows": len(ts.rows),
+        "train_episodes": res.train_episodes, "val_episodes": res.val_episodes,
+        "state_dim": ts.state_dim, "action_dim": ts.action_dim,
+        "loss_plot": dg.MetadataValue.md(_img(res.out_dir / "loss.png"))})
+
+
+def _img(path) -> str:
+    import base64
+
+    data = base64.b64encode(path.read_bytes()).decode()
+    return f"![loss curve](data:image/png;base64,{data})"
+
+
+ASSETS = [policy_checkpoints]

@@ -1,0 +1,170 @@
+"""Build the policy's :class:`~finevla_policy.data.TrainingSet` from a mixture.
+
+Inputs: ``mixtures/<ratio>/manifest.parquet`` (the draws), ``canonical/<source>/frames.parquet``
+(canonical state and absolute action targets) and, where the source has it, the raw LeRobot
+dataset's ``observation.environment_state`` (object state). State vector = the canonical
+state slices in field-map order, then the object state (the evaluation builds the same
+vector from the env); action vector = the canonical action slices in field-map order.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+
+from finevla_pipeline.config import Config
+from finevla_pipeline.storage import DataRoot
+from finevla_policy.data import EpisodeArrays, ManifestRow, TrainingSet
+
+ENV_STATE = "observation.environment_state"
+
+
+class TrainingDataError(ValueError):
+    """Bad or missing training input (names the file, episode and field)."""
+
+
+def _columns(cfg: Config, source: str, frames_cols: list[str]) -> tuple[list[str], list[str]]:
+    src = next((s for s in cfg.sources if s.name == source), None)
+    if src is None:
+        raise TrainingDataError(f"mixture source {source!r} is not configured in "
+                                f"{cfg.config_path}")
+    names = [sl.name for sl in cfg.field_map(src).slices]
+    state = [f"state.{n}" for n in names if f"state.{n}" in frames_cols]
+    action = [f"action.{n}" for n in names if f"action.{n}" in frames_cols]
+    if not state or not action:
+        raise TrainingDataError(f"source {source!r}: canonical frames have no state.* or "
+                                f"action.* columns of the field map {names}")
+    return state, action
+
+
+def _stack(df: pl.DataFrame, cols: list[str]) -> np.ndarray:
+    parts = [df[c].to_numpy().reshape(df.height, -1) for c in cols]
+    return np.concatenate(parts, axis=1).astype(np.float32)
+
+
+def _layout(df: pl.DataFrame, state_cols: list[str], env_width: int) -> dict[str, list[int]]:
+    """One observation group per arm-ish prefix would be finer; we keep two groups:
+    proprio (every canonical state slice) and object (the environment state)."""
+    width = sum(int(np.prod(df[c].dtype.shape)) for c in state_cols)
+    layout = {"proprio": [0, width]}
+    if env_width:
+        layout["object"] = [width, width + env_width]
+    return layout
+
+
+def _dataset_dir(root: DataRoot, source: str) -> Path:
+    idx = root.raw_index(source)
+    if not idx.is_file():
+        raise TrainingDataError(f"{idx}: not found; materialize raw_episodes for {source!r}")
+    dirs = pl.read_parquet(idx, columns=["dataset_dir"])["dataset_dir"].drop_nulls().unique()
+    return Path(dirs[0]) if len(dirs) else root.raw_dataset_dir(source)
+
+
+def environment_state(dataset_dir: Path) -> pl.DataFrame | None:
+    """(episode_index, frame_index, env) of the raw LeRobot dataset, or None when its
+    info.json declares no observation.environment_state."""
+    info = dataset_dir / "meta" / "info.json"
+    if not info.is_file():
+        raise TrainingDataError(f"{info}: not found (raw LeRobot dataset of the source)")
+    if ENV_STATE not in json.loads(info.read_text()).get("features", {}):
+        return None
+    files = sorted((dataset_dir / "data").rglob("*.parquet"))
+    if not files:
+        raise TrainingDataError(f"{dataset_dir / 'data'}: no parquet files")
+    df = pl.concat([pl.read_parquet(f, columns=["episode_index", "frame_index", ENV_STATE])
+                    for f in files])
+    return df.rename({ENV_STATE: "env"})
+
+
+def _source_episodes(cfg: Config, root: DataRoot, source: str, ids: list[str]
+                     ) -> tuple[list[EpisodeArrays], dict[str, list[int]], list[str]]:
+    path = root.canonical_frames(source)
+    if not path.is_file():
+        raise TrainingDataError(f"{path}: not found; materialize canonical_episodes for "
+                                f"{source!r}")
+    frames = pl.read_parquet(path).filter(pl.col("episode_id").is_in(ids))
+    state_cols, action_cols = _columns(cfg, source, frames.columns)
+    env = environment_state(_dataset_dir(root, source))
+    env_width = 0
+    if env is not None:
+        env_width = int(np.prod(env["env"].dtype.shape)) if env.height else 0
+        frames = frames.join(env, on=["episode_index", "frame_index"], how="left")
+    by_id = {k[0]: g.sort("frame_index") for k, g in frames.group_by("episode_id")}
+    episodes = [_episode(by_id, eid, path, state_cols, action_cols, env is not None)
+                for eid in ids]
+    names = [c.removeprefix("action.") for c in action_cols]
+    return episodes, _layout(frames, state_cols, env_width), names
+
+
+def _episode(by_id: dict, eid: str, path: Path, state_cols, action_cols, has_env: bool
+             ) -> EpisodeArrays:
+    g = by_id.get(eid)
+    if g is None:
+        raise TrainingDataError(f"episode {eid!r}: in the mixture manifest but not in {path}")
+    state = _stack(g, state_cols)
+    if has_env:
+        if g["env"].null_count():
+            raise TrainingDataError(f"episode {eid!r}: field {ENV_STATE} missing for "
+                                    f"{g['env'].null_count()} frame(s) of the raw dataset")
+        state = np.concatenate([state, _stack(g, ["env"])], axis=1)
+    return EpisodeArrays(eid, state, _stack(g, action_cols))
+
+
+def build_training_set(data_root: str | os.PathLike[str], cfg: Config, ratio: str,
+                       source: str | None = None) -> TrainingSet:
+    """The TrainingSet of mixture ``ratio`` (optionally one ``source`` of it). Every source
+    of a policy must share state/action widths (one field map): train the others apart."""
+    from finevla_pipeline.mixtures import load_manifest
+
+    manifest = load_manifest(data_root, ratio)
+    if source is not None:
+        manifest = manifest.filter(pl.col("source") == source)
+    if manifest.height == 0:
+        raise TrainingDataError(f"mixture {ratio!r}: no manifest rows"
+                                + (f" for source {source!r}" if source else ""))
+    root = DataRoot(Path(data_root))
+    episodes, layouts, names = [], {}, {}
+    for src in manifest["source"].unique(maintain_order=True).to_list():
+        ids = manifest.filter(pl.col("source") == src)["episode_id"].unique(
+            maintain_order=True).to_list()
+        eps, layouts[src], names[src] = _source_episodes(cfg, root, src, ids)
+        episodes += eps
+    if len({(e.state.shape[1], e.action.shape[1]) for e in episodes}) > 1:
+        raise TrainingDataError(f"mixture {ratio!r}: sources {sorted(layouts)} have different "
+                                "state/action widths; train one source per policy "
+                                "(train.sources, or source=)")
+    pos = {e.episode_id: i for i, e in enumerate(episodes)}
+    rows = [ManifestRow(pos[r["episode_id"]], r["instruction"], float(r["weight"]),
+                        r["instruction_kind"]) for r in manifest.iter_rows(named=True)]
+    first = next(iter(layouts))
+    return TrainingSet(episodes, rows, layouts[first], names[first], "+".join(layouts))
+
+
+def policy_dir(data_root: str | os.PathLike[str], ratio: str, head: str) -> Path:
+    from finevla_pipeline.mixtures.ratios import parse_ratio
+    from finevla_policy.heads import head_names
+
+    if head not in head_names():
+        raise ValueError(f"unknown head {head!r}; registered heads: {head_names()}")
+    return Path(data_root) / "policies" / parse_ratio(ratio).key / head
+
+
+def train_mixture_policy(cfg: Config, ratio: str, head: str, preset_name: str = "cpu", *,
+                         policy: dict | None = None, train: dict | None = None,
+                         resume: bool = False, progress: bool = True):
+    """Train ``policies/<ratio>/<head>/`` on mixture ``ratio`` with a preset (+ overrides).
+    Shared by the ``policy_checkpoints`` asset and ``finevla train``. Returns
+    ``(TrainResult, TrainingSet)``."""
+    from finevla_policy.config import preset
+    from finevla_policy.train import train_policy
+
+    out = policy_dir(cfg.root, ratio, head)
+    pcfg, tcfg = preset(preset_name, head, policy, {"seed": cfg.train.seed, **(train or {})})
+    ts = build_training_set(cfg.root, cfg, ratio)
+    res = train_policy(ts, out, pcfg, tcfg, DataRoot(cfg.root).cache_dir("text"),
+                       resume=resume and (out / "train_state.pt").is_file(), progress=progress)
+    return res, ts
