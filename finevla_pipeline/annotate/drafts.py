@@ -53,6 +53,7 @@ class Job:
     task: str
     frames: pl.DataFrame  # this episode's canonical rows
     objects: dict[str, str] = field(default_factory=dict)
+    landmarks: dict[str, list[float]] = field(default_factory=dict)  # other objects' start xyz
 
 
 @dataclass
@@ -88,7 +89,7 @@ def draft_episode(job: Job, ctx: DraftContext) -> dict[str, Any]:
     """One row of the drafts table; never raises for a per-episode problem."""
     t0 = time.perf_counter()
     try:
-        sig = signals_from_frames(job.frames, ctx.field_map, job.objects)
+        sig = signals_from_frames(job.frames, ctx.field_map, job.objects, job.landmarks)
         skeleton = annotate_signals(sig, ctx.params)
         kin = skeleton_draft(job.episode_id, skeleton)
         if ctx.mode == "kinematic" or ctx.client is None:
@@ -150,7 +151,8 @@ def draft_all(jobs: list[Job], ctx: DraftContext, max_concurrency: int = 1) -> p
 
 
 def jobs_from_tables(reps: pl.DataFrame, frames: pl.DataFrame,
-                     objects: dict[str, dict[str, str]] | None = None) -> list[Job]:
+                     objects: dict[str, dict[str, str]] | None = None,
+                     landmarks: dict[str, dict[str, list[float]]] | None = None) -> list[Job]:
     """Jobs for the representatives (``is_representative``) found in the canonical frames."""
     if "is_representative" in reps.columns:
         reps = reps.filter(pl.col("is_representative"))
@@ -165,7 +167,8 @@ def jobs_from_tables(reps: pl.DataFrame, frames: pl.DataFrame,
         if g is None:
             g = frames.clear()
         idx = int(g["episode_index"][0]) if g.height else int(eid.rsplit("/", 1)[-1])
-        jobs.append(Job(eid, idx, str(r.get("task") or ""), g, dict((objects or {}).get(eid, {}))))
+        jobs.append(Job(eid, idx, str(r.get("task") or ""), g, dict((objects or {}).get(eid, {})),
+                        dict((landmarks or {}).get(eid, {}))))
     return sorted(jobs, key=lambda j: j.episode_index)
 
 

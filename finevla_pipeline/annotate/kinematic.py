@@ -54,6 +54,7 @@ class KinParams:
     min_joint_rad: float = 0.05  # joint-space motion below this norm is noise
     approach_m: float = 0.03  # approach direction: the last this-much of travel before contact
     let_go_window_s: float = 3.0  # a release's measured opening is looked for this long
+    let_go_fraction: float = 0.9  # ... and it lets go once this much of the opening is done
     put_down_min_s: float = 0.4  # joint-only: the last joint-direction run this long is the put-down
     onto_xy_m: float = 0.03  # a release within this of another object's start xy ...
     onto_dz_m: float = 0.025  # ... and this far above it sets the target down on top of it
@@ -118,6 +119,7 @@ class KStep:
     effector: str = "gripper"
     empty: bool = False  # an opening (``open``) or closing (``close``) with nothing in hand
     onto: str | None = None  # place/release: the object the target was set down on top of
+    command: int | None = None  # release: the frame where the command began to open
 
 
 # --------------------------------------------------------------------------- signals
@@ -205,6 +207,7 @@ class GripEvent:
     kind: str  # "close" | "open"
     start: int
     stop: int  # transition settled (exclusive)
+    command: int | None = None  # where the command began (a release starts later, at let-go)
 
 
 def grip_events(arm: ArmSignals, ts: np.ndarray, p: KinParams) -> list[GripEvent]:
@@ -226,22 +229,24 @@ def grip_events(arm: ArmSignals, ts: np.ndarray, p: KinParams) -> list[GripEvent
             closed = False
             events.append(GripEvent(arm.arm, "open", _onset(g, t, hi_v, -1), 0))
     meas = arm.gripper if arm.gripper is not None else g
-    events = [replace(e, start=_let_go(meas, ts, e.start, p)) if e.kind == "open" else e
-              for e in events]
+    nxt = [e.start for e in events[1:]] + [len(g)]
+    events = [replace(e, start=_let_go(meas, ts, e.start, n, p), command=e.start)
+              if e.kind == "open" else e for e, n in zip(events, nxt, strict=True)]
     return [replace(e, stop=_settle(meas, ts, e.start, p)) for e in events]
 
 
-def _let_go(meas: np.ndarray, ts: np.ndarray, onset: int, p: KinParams) -> int:
-    """Where a measured opening has covered half its swing: the hand lets go there, not at
-    the command's onset (a slow teleoperated opening starts seconds before the fingers
-    leave the object)."""
-    end = int(np.searchsorted(ts, ts[onset] + p.let_go_window_s))
-    seg = meas[onset:max(end, onset + 1)]
+def _let_go(meas: np.ndarray, ts: np.ndarray, onset: int, before: int, p: KinParams) -> int:
+    """Where a measured opening has covered ``let_go_fraction`` of its swing: the hand lets
+    go there, not at the command's onset (a slow teleoperated opening starts seconds before
+    the fingers leave the object; on the G1 recordings the frames show the fingers off the
+    bottle once the opening is nearly done)."""
+    end = min(int(np.searchsorted(ts, ts[onset] + p.let_go_window_s)), before - 1)
+    seg = meas[onset:max(end, onset + 1)]  # never into the next gripper event
     lo_v, hi_v = float(np.min(meas)), float(np.max(meas))
     drop = float(seg[0] - seg.min())
     if drop < 0.25 * max(hi_v - lo_v, 1e-9):
         return onset
-    return onset + int(np.argmax(seg <= seg[0] - 0.5 * drop))
+    return onset + int(np.argmax(seg <= seg[0] - p.let_go_fraction * drop))
 
 
 def _onset(g: np.ndarray, t: int, ref: float, sign: int) -> int:
@@ -334,6 +339,7 @@ class _Piece:
     stop: int
     kind: str  # "motion" | "close" | "open" | "close_empty" | "open_empty"
     arm: str
+    command: int | None = None
 
 
 def classify_events(events: list[GripEvent], sig: EpisodeSignals, p: KinParams
@@ -357,7 +363,7 @@ def classify_events(events: list[GripEvent], sig: EpisodeSignals, p: KinParams
             kind = "close_empty"
         else:
             held[e.arm] = e.start
-        out.append(_Piece(e.start, e.stop, kind, e.arm))
+        out.append(_Piece(e.start, e.stop, kind, e.arm, e.command))
     return out
 
 
@@ -491,7 +497,7 @@ def label_pieces(sig: EpisodeSignals, pieces: list[_Piece], speeds: dict[str, np
         if q.kind in _EVENT_STEP:
             prim, g = _EVENT_STEP[q.kind]
             steps.append(KStep(primitive=prim, gripper_state=g, effector=arm_sig.effector,
-                               empty=q.kind.endswith("_empty"), **base))
+                               empty=q.kind.endswith("_empty"), command=q.command, **base))
             continue
         # facts over the piece extended into the still frames around it (slow tails count)
         a = pieces[k - 1].stop if k > 0 else 0
@@ -687,26 +693,40 @@ def _onto(steps: list[KStep], sig: EpisodeSignals, p: KinParams) -> list[KStep]:
 
 
 def _put_down(steps: list[KStep], sig: EpisodeSignals, p: KinParams) -> list[KStep]:
-    """Joint-only arms: the last carrying motion before a release ends with a put-down;
-    split it off where the dominant joint's direction last changes (no up/down from
-    joint space, so the split follows the joints)."""
-    out: list[KStep] = []
-    fps = (len(sig.timestamps) - 1) / max(float(sig.timestamps[-1] - sig.timestamps[0]), 1e-6)
-    for i, s in enumerate(steps):
-        arm = sig.arms[s.actors[0]]
-        nxt = steps[i + 1] if i + 1 < len(steps) else None
-        if s.primitive != "move" or s.gripper_state != "closed" or arm.eef is not None \
-                or arm.joints is None or nxt is None or nxt.primitive != "release":
-            out.append(s)
+    """Joint-only arms: the carrying before a release ends with a put-down. The carrying
+    ends where the release's command begins (what follows is the hand getting ready to let
+    go); the put-down starts where the dominant joint's direction last changes before that
+    (no up/down from joint space, so the split follows the joints) and runs to the release."""
+    out = list(steps)
+    for i in range(len(out) - 1, 0, -1):
+        r = out[i]
+        arm = sig.arms[r.actors[0]]
+        if r.primitive != "release" or r.empty or arm.eef is not None or arm.joints is None:
             continue
-        cls = _joint_class(arm.joints, sig.timestamps, max(1, round(p.smooth_s * fps)))
-        runs = _split_by_direction(s.start, s.stop, cls, max(1, round(p.put_down_min_s * fps)))
-        cut = runs[-1][0] if len(runs) > 1 else s.start
-        ts = sig.timestamps
-        if cut > s.start:
-            out.append(replace(s, stop=cut, end_s=float(ts[cut - 1])))
-        out.append(replace(s, primitive="place", start=cut, start_s=float(ts[cut])))
+        j = i
+        while j > 0 and out[j - 1].primitive == "move" and out[j - 1].gripper_state == "closed" \
+                and out[j - 1].actors == r.actors:
+            j -= 1
+        if j == i:
+            continue
+        cmd = r.command if r.command is not None else r.start
+        k = max([m for m in range(j, i) if out[m].start < cmd] or [j])
+        out[j:i] = _split_put_down(out[j:i], k - j, cmd, arm.joints, sig.timestamps, p)
     return out
+
+
+def _split_put_down(block: list[KStep], k: int, cmd: int, q: np.ndarray, ts: np.ndarray,
+                    p: KinParams) -> list[KStep]:
+    fps = (len(ts) - 1) / max(float(ts[-1] - ts[0]), 1e-6)
+    s = block[k]
+    cls = _joint_class(q, ts, max(1, round(p.smooth_s * fps)))
+    end = max(min(s.stop, cmd), s.start + 1)
+    runs = _split_by_direction(s.start, end, cls, max(1, round(p.put_down_min_s * fps)))
+    cut = runs[-1][0] if len(runs) > 1 else s.start
+    last = block[-1]
+    head = block[:k] + ([replace(s, stop=cut, end_s=float(ts[cut - 1]))] if cut > s.start else [])
+    return head + [replace(s, primitive="place", start=cut, start_s=float(ts[cut]),
+                           stop=last.stop, end_s=last.end_s)]
 
 
 def _joint_class(q: np.ndarray, ts: np.ndarray, n: int) -> np.ndarray:

@@ -61,6 +61,35 @@ def privileged_objects(dataset_dir: Path, source: str) -> dict[str, dict[str, st
     return out
 
 
+def privileged_landmarks(dataset_dir: Path, source: str,
+                         objects: dict[str, dict[str, str]] | None = None
+                         ) -> dict[str, dict[str, list[float]]]:
+    """episode_id -> {object name: start position [x, y, z]} of the scene's objects other
+    than the episode's target (the sim's ``scene`` record), so a draft can say on top of
+    what the target was set down; empty without a side table or a ``scene`` column."""
+    path = dataset_dir / GROUND_TRUTH
+    if not path.is_file():
+        return {}
+    df = pl.read_parquet(path)
+    if "scene" not in df.columns or "episode_index" not in df.columns:
+        return {}
+    out: dict[str, dict[str, list[float]]] = {}
+    for idx, raw in df.select("episode_index", "scene").unique("episode_index").iter_rows():
+        eid = episode_id(source, idx)
+        try:
+            scene = json.loads(raw) if isinstance(raw, str) and raw else {}
+        except json.JSONDecodeError as err:
+            raise ValueError(f"{path}: episode {idx}: ground truth 'scene' is not JSON: "
+                             f"{raw[:80]!r}") from err
+        target = ((objects or {}).get(eid) or {}).get("target")
+        marks = {str(name).replace("_", " "): [float(v) for v in pose[:3]]
+                 for name, pose in (scene.get("objects") or {}).items()}
+        marks = {n: xyz for n, xyz in marks.items() if n != target}
+        if marks and target:
+            out[eid] = marks
+    return out
+
+
 def load_inputs(root: DataRoot, source: str) -> tuple[pl.DataFrame, pl.DataFrame]:
     reps_path, frames_path = root.reps(source), root.canonical_frames(source)
     for p, asset in ((reps_path, "representatives"), (frames_path, "canonical_episodes")):
@@ -103,7 +132,8 @@ def build_drafts(cfg: Config, src: SourceConfig, mode: str | None = None
     root = DataRoot(cfg.root)
     reps, frames = load_inputs(root, src.name)
     objects = privileged_objects(root.raw_dataset_dir(src.name), src.name)
-    jobs = jobs_from_tables(reps, frames, objects)
+    marks = privileged_landmarks(root.raw_dataset_dir(src.name), src.name, objects)
+    jobs = jobs_from_tables(reps, frames, objects, marks)
     ctx, workers = make_context(cfg, src, root, mode)
     try:
         df = draft_all(jobs, ctx, workers)
