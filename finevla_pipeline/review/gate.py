@@ -147,6 +147,9 @@ def gated_verified(store: ReviewStore, cfg: Config, src: SourceConfig, dataset_d
     given, reviewed by it, e.g. the sim oracle) and the table rebuilt once."""
     root = DataRoot(cfg.root)
     gate = source_gate(cfg, src, dataset_dir)
+    if root.clusters(src.name).is_file():  # one read of the frames the gate may need
+        gate.prefetch(set(pl.read_parquet(root.clusters(src.name), columns=["episode_id"])
+                          ["episode_id"].cast(pl.String).to_list()))
     info: dict[str, Any] = {}
     for attempt in (1, 2):
         approved = store.decided(src.name, "approved")
