@@ -69,7 +69,8 @@ def exports(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     cfg_path.write_text(yaml.safe_dump({
         "data_root": "data",
         "sources": [{"name": "g1", "format": "lerobot", "path": str(ds),
-                     "preset": "g1_inspire_26", "propagate_max_distance": 1.0}]}))
+                     "preset": "g1_inspire_26", "propagate_max_distance": 1.0}],
+        "train": {"bench_split": {"fraction": 0.0}}}))
     cfg = load_config(cfg_path)
     h.write_tables(DataRoot(cfg.root), "g1", ds)
     store = ReviewStore.from_config(cfg)
@@ -80,6 +81,7 @@ def exports(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         steps[1] = "Grasp the red cube from above."
         assert store.decide(rep.id, "alice", "correct", base_version=rep.version, steps=steps,
                             verdicts={k: "pass" for k in DIMENSION_KEYS}).ok
+        _mixture_inputs(cfg, store)
     finally:
         store.dispose()
     out = {}
@@ -87,7 +89,29 @@ def exports(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         out[mode] = tmp / f"export_{mode}"
         assert main(["review", "--config", str(cfg_path), "export", "g1", "--out",
                      str(out[mode]), "--instruction", mode]) == 0
+    out["mix"] = tmp / "export_mix_1-1"
+    assert main(["mixtures", "--config", str(cfg_path), "build", "--ratio", "1:1"]) == 0
+    assert main(["mixtures", "--config", str(cfg_path), "export", "--ratio", "1:1", "--out",
+                 str(out["mix"])]) == 0
     return out
+
+
+def _mixture_inputs(cfg, store) -> None:
+    """The mixture's inputs next to the raw index: the verified table built from the store
+    (as verified_annotations does) and a canonical episode table with every episode kept
+    (this dataset's 2-D state fits no canonical field map)."""
+    import polars as pl
+
+    from finevla_pipeline.review import service
+    from finevla_pipeline.storage import DataRoot, write_parquet
+
+    root = DataRoot(cfg.root)
+    write_parquet(service.build_verified(store, cfg, cfg.source("g1")), root.verified("g1"))
+    n = 4
+    write_parquet(pl.DataFrame({"episode_id": [f"g1/{i}" for i in range(n)],
+                                "kept": [True] * n, "reason": [None] * n},
+                               schema_overrides={"reason": pl.String}),
+                  root.canonical_episodes("g1"))
 
 
 def _train(dataset_root: Path, output_dir: Path) -> str:
@@ -102,8 +126,9 @@ def _train(dataset_root: Path, output_dir: Path) -> str:
     return log
 
 
-def _assert_trained(log: str) -> None:
-    assert "dataset.num_frames=80" in log and "dataset.num_episodes=4" in log, log[-3000:]
+def _assert_trained(log: str, frames: int = 80, episodes: int = 4) -> None:
+    assert f"dataset.num_frames={frames}" in log and f"dataset.num_episodes={episodes}" in log, \
+        log[-3000:]
     steps = re.findall(r"step:(\d+) smpl:(\d+) .*?loss:([0-9.]+)", log)
     assert [s for s, _, _ in steps] == ["1", "2"], log[-3000:]
     assert all(float(loss) >= 0 for _, _, loss in steps)
@@ -140,3 +165,31 @@ def test_lerobot_train_on_fg_instruction_export(exports, tmp_path) -> None:
     assert unlabelled["fg_instruction"] == "" and unlabelled["task"] == RAW_TASK
     assert ds.meta.total_tasks == 2  # the FG instruction (eps 0, 2) + the raw task (eps 1, 3)
     _assert_trained(_train(exports["fg"], tmp_path / "train"))
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_lerobot_train_on_mixture_export(exports, tmp_path) -> None:
+    """``finevla mixtures export --ratio 1:1``: the FG episode (the approved representative)
+    carries half of the frames, each raw episode an eighth; the video is the source's file,
+    linked, not re-encoded."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    frames = _review_helpers().FRAMES
+    root = exports["mix"]
+    ds = LeRobotDataset("finevla/g1_fg", root=root)
+    kinds = [ds[int(ds.meta.episodes[e]["dataset_from_index"])]["instruction_kind"]
+             for e in range(ds.num_episodes)]
+    assert kinds.count("fg") == kinds.count("raw") == 4  # 4 copies of the one FG row
+    fg = ds[0]
+    assert fg["source_episode_id"] == "g1/0" and fg["task"].startswith(
+        "Move the gripper above the red cube. Grasp the red cube from above.")
+    assert fg["raw_task"] == RAW_TASK and ds[4 * frames]["task"] == RAW_TASK
+    video = next(root.glob("videos/*/chunk-000/file-000.mp4"))
+    src = next((exports["raw"].parent / "g1_dataset").glob("videos/*/chunk-000/file-000.mp4"))
+    assert video.stat().st_ino == src.stat().st_ino or video.resolve() == src.resolve()
+    # a frame of the linked video decodes to the source's frame
+    ref = LeRobotDataset("finevla/g1_src", root=exports["raw"].parent / "g1_dataset")
+    assert (ds[3]["observation.images.cam"] - ref[3]["observation.images.cam"]).abs().max() \
+        < 1e-6
+    _assert_trained(_train(root, tmp_path / "train"), frames=8 * frames, episodes=8)
