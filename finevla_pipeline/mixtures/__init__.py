@@ -18,7 +18,10 @@ _LAZY = {
     "draw_epoch": "sampling",
 }
 
-__all__ = ["RATIO_KEYS", "Ratio", "parse_ratio", *_LAZY]
+__all__ = ["RATIO_KEYS", "MissingInputError", "MixtureError", "Ratio", "bench_split",
+           "build_mixture", "check_fraction", "draw_epoch", "episode_pool", "is_bench",
+           "load_manifest", "load_stats", "manifest_path", "mixture_dir", "parse_ratio",
+           "write_mixture"]
 
 
 def __getattr__(name: str) -> Any:

@@ -176,11 +176,13 @@ def _episode_stats(src_row: dict[str, Any], table, start: int, stop: int
 def _episodes_table(episodes, plan: _Plan, lengths: np.ndarray, data):
     """meta/episodes rows: the source row of each planned episode with new indices/task."""
     import pyarrow as pa
+    from tqdm import tqdm
 
     by_ep = {int(r["episode_index"]): r for r in episodes.to_pylist()}
     starts = np.concatenate([[0], np.cumsum(lengths)])
     rows, stats = [], []
-    for i, ep in enumerate(plan.source_ep):
+    for i, ep in enumerate(tqdm(plan.source_ep, desc="export episodes", unit="ep",
+                                disable=len(plan.source_ep) < 200)):
         row = dict(by_ep[ep])
         ep_stats = _episode_stats(row, data, int(starts[i]), int(starts[i + 1]))
         for name in INDEX_COLUMNS:

@@ -6,7 +6,8 @@ The export is built the way a team builds it: a small LeRobot v3.0 dataset with 
 one representative corrected and approved (its cluster member is labelled by propagation, one
 member stays unlabelled), then ``finevla review export``. Both the default export (``task``
 untouched, FG text in ``fg_*`` string features) and ``--instruction fg`` (``task`` holds the FG
-instruction, the original in ``raw_task``) are trained on.
+instruction, the original in ``raw_task``) are trained on, and so is a 1:1 training mixture
+exported with ``finevla mixtures export`` (docs/mixtures.md), whose video is the source's file.
 """
 
 from __future__ import annotations
