@@ -2,6 +2,13 @@
 
 Each module in ``finevla_pipeline.assets`` exposes ``ASSETS``, ``CHECKS`` and ``SENSORS``;
 they are collected here together with the shared config resource.
+
+Runs execute in-process by default (``executor=in_process_executor``): the multiprocess
+executor starts a process per step that imports the code location again (~10 s a step on
+2 cores, 173 s of wall for 59 s of work on an 8-episode partition). ``finevla_main_multiprocess``
+keeps the process-per-step executor for large partitions, and the Dask/k8s jobs live in
+``finevla_pipeline.definitions_scale`` so that loading this module never imports dask,
+distributed or the kubernetes client.
 """
 
 from __future__ import annotations
@@ -9,8 +16,6 @@ from __future__ import annotations
 import importlib
 
 import dagster as dg
-from dagster_dask import dask_executor
-from dagster_k8s import k8s_job_executor
 
 from finevla_pipeline.assets.common import FineVLAResource, source_partitions
 
@@ -45,19 +50,10 @@ finevla_main = dg.define_asset_job(
     description="raw ingest -> canonical -> DTW -> clusters -> representatives -> drafts "
                 "-> review queue -> verified FG -> LeRobot export, for one source.")
 
-# Beyond one machine: the same stages with Dagster's dask or k8s executor; run configs in
-# workflows/ (one run per source partition, dtw_distances takes a whole node).
-finevla_dask = dg.define_asset_job(
-    "finevla_dask", selection=SOURCE_ASSETS, partitions_def=source_partitions,
-    executor_def=dask_executor, description="finevla_main on a Dask cluster (dagster-dask).")
-dedupe_dask = dg.define_asset_job(
-    "dedupe_dask", selection=dg.AssetSelection.groups("dedupe"),
-    partitions_def=source_partitions, executor_def=dask_executor,
-    description="The dedupe stages on a Dask cluster.")
-dedupe_k8s = dg.define_asset_job(
-    "dedupe_k8s", selection=dg.AssetSelection.groups("dedupe"),
-    partitions_def=source_partitions, executor_def=k8s_job_executor,
-    description="The dedupe stages, one Kubernetes pod per step (dagster-k8s).")
+finevla_main_multiprocess = dg.define_asset_job(
+    "finevla_main_multiprocess", selection=SOURCE_ASSETS, partitions_def=source_partitions,
+    executor_def=dg.multiprocess_executor,
+    description="finevla_main with one process per step (large partitions: steps overlap).")
 
 # The training mixtures, one run per ratio partition (reads every training source's tables).
 training_mixtures_job = dg.define_asset_job(
@@ -73,7 +69,8 @@ defs = dg.Definitions(
     assets=_collect("ASSETS"),
     asset_checks=_collect("CHECKS"),
     sensors=_collect("SENSORS"),
-    jobs=[finevla_main, finevla_dask, dedupe_dask, dedupe_k8s, training_mixtures_job,
+    jobs=[finevla_main, finevla_main_multiprocess, training_mixtures_job,
           policy_training_job],
     resources={"finevla": FineVLAResource()},
+    executor=dg.in_process_executor,
 )

@@ -7,7 +7,7 @@
 # dtw_distances carries the op tag dagster-dask/resource_requirements = {dtw: 1}, so a worker
 # runs one DTW step at a time. Launch one run per source partition (a backfill in the UI with
 # this run config, or per partition:
-#   dagster job execute -m finevla_pipeline.definitions -j dedupe \
+#   dagster job execute -m finevla_pipeline.definitions_scale -j dedupe \
 #     -c workflows/dedupe_dask_executor.yaml --tags '{"dagster/partition": "g1"}')
 execution:
   config:
