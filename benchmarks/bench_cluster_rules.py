@@ -5,7 +5,7 @@ yaw, and a failed-grasp retry; 10 demos each, object position, heights, yaw slop
 varied per demo) over ``--seeds`` seeds, with and without exact duplicates, and optionally a
 generated sim source's DTW matrices against its ground truth (variant x retry):
 
-    .venv/bin/python benchmarks/bench_cluster_rules.py [--seeds 20] [--data-root DIR --source sim]
+    .venv/bin/python benchmarks/bench_cluster_rules.py [--seeds 20] [--data-root DIR [--source sim]]
 
 Prints the adjusted Rand index (mean and minimum over seeds) and k per rule. Not a timed
 test: it reports what each rule recovers on the same matrices.
@@ -66,13 +66,16 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--data-root", type=Path)
-    ap.add_argument("--source", default="sim")
+    ap.add_argument("--source", action="append", help="sim source(s) under --data-root "
+                    "(default: sim and sim_bimanual where present)")
     a = ap.parse_args()
     import polars as pl
     rows = planted_rows(a.seeds)
     if a.data_root:
-        rows += sim_rows(a.data_root, a.source)
-    df = pl.DataFrame(rows)
+        for src in a.source or ["sim", "sim_bimanual"]:
+            if (a.data_root / "dtw" / src).is_dir():
+                rows += sim_rows(a.data_root, src)
+    df = pl.DataFrame(rows, infer_schema_length=None)
     agg = [pl.col("ari").mean().round(3).alias("ari_mean"), pl.col("ari").min().round(3)
            .alias("ari_min"), pl.col("k").min().alias("k_min"), pl.col("k").max().alias("k_max")]
     if "true_k" in df.columns:
