@@ -247,7 +247,7 @@ def grasp_count_fact(ep: EpisodeFacts) -> AtomicFact | None:
         return None
     return AtomicFact(f"{ep.episode_id}#fgrasps", ep.episode_id, "action_sequence", "grasp_count",
                       str(n), "number", f"The gripper closes on the object {n} times.", None,
-                      (0.0, ep.duration_s), "ground truth step names (grasp steps counted)")
+                      (0.0, ep.duration_s), "action_sequence.primitive of every step (grasps counted)")
 
 
 def vqa_items(ep: EpisodeFacts, seed: int = 0, target: str = "",
