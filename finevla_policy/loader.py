@@ -74,7 +74,9 @@ class ChunkSampler:
     def n_frames(self) -> int:
         return int(self.lengths.sum())
 
-    def sample(self, rng: np.random.Generator, batch_size: int) -> Batch:
+    def sample_indices(self, rng: np.random.Generator, batch_size: int):
+        """(frame rows [B], chunk rows [B, H], valid [B, H], instruction rows [B]); frame
+        rows index the concatenated frames of the selected episodes (in episode order)."""
         row = np.searchsorted(self.cdf, rng.random(batch_size), side="right")
         row = np.minimum(row, len(self.cdf) - 1)
         ep = self.row_ep[row]
@@ -83,7 +85,10 @@ class ChunkSampler:
         steps = frame[:, None] + self.chunk[None]
         valid = steps < n[:, None]
         idx = np.minimum(steps, n[:, None] - 1) + self.offsets[ep][:, None]
-        return self._gather(self.offsets[ep] + frame, idx, valid, self.row_text[row])
+        return self.offsets[ep] + frame, idx, valid, self.row_text[row]
+
+    def sample(self, rng: np.random.Generator, batch_size: int) -> Batch:
+        return self._gather(*self.sample_indices(rng, batch_size))
 
     def _gather(self, frame_idx, chunk_idx, valid, text_idx) -> Batch:
         ti = torch.from_numpy(text_idx)
