@@ -11,6 +11,8 @@ DATA_ROOT   ?= $(CURDIR)/data
 DEMO_SOURCES ?= sim sim_bimanual
 UI_HOST     ?= 127.0.0.1
 UI_PORT     ?= 3000
+EXPERIMENT_OUT  ?= $(DATA_ROOT)/experiment
+EXPERIMENT_ARGS ?=
 
 export DAGSTER_HOME := $(DATA_ROOT)/dagster_home
 export UV_COMPILE_BYTECODE := 1
@@ -22,13 +24,14 @@ export TOKENIZERS_PARALLELISM := false
 
 APT_PACKAGES := ffmpeg chromium chromium-driver postgresql
 
-.PHONY: help setup system-deps python-env vulkan dagster-home demo test test-fast ui bench lint clean
+.PHONY: help setup system-deps python-env vulkan dagster-home demo test test-fast ui bench lint clean experiment
 
 help:
 	@echo "make demo   set everything up and run the main job on the embedded default"
 	@echo "make test   set everything up and run all tests (slow end-to-end ones included)"
 	@echo "make ui     start the Dagster UI on http://$(UI_HOST):$(UI_PORT)"
 	@echo "make bench  run the benchmarks under benchmarks/"
+	@echo "make experiment  the FG:Raw sweep (7 ratios x 2 heads, cpu preset) + evaluation + report"
 
 setup: system-deps python-env vulkan dagster-home
 
@@ -56,6 +59,9 @@ vulkan:
 dagster-home: python-env  # telemetry off, run monitoring on; an existing dagster.yaml is kept
 	@$(PY) -m finevla_pipeline.instance $(DAGSTER_HOME) >/dev/null
 
+experiment: setup  # resumable; EXPERIMENT_ARGS="--preset smoke ..." for a small run
+	DAGSTER_HOME=$(EXPERIMENT_OUT)/dagster_home $(PY) scripts/run_experiment.py --out $(EXPERIMENT_OUT) $(EXPERIMENT_ARGS)
+
 demo: setup
 	$(PY) scripts/run_demo.py $(DEMO_SOURCES)
 
@@ -71,6 +77,7 @@ ui: setup
 bench: setup
 	$(PY) benchmarks/bench_ingest.py
 	$(PY) benchmarks/bench_dtw.py
+	$(PY) benchmarks/bench_eval.py
 
 lint: python-env
 	$(VENV)/bin/ruff check finevla_pipeline finevla_policy tests benchmarks
