@@ -8,7 +8,7 @@ slices:
   - {name: arm, arm: main, kind: joint,
      state: {start: 0, stop: 7, tag: abs_joint}}
   - {name: gripper, arm: main, kind: gripper, gripper_open: 0.04, gripper_closed: 0.0,
-     state: {start: 7, stop: 8, tag: abs_joint}}
+     state: {start: 7, stop: 9, tag: abs_joint}}
   - {name: eef_target, arm: main, kind: eef,
      action: {start: 0, stop: 6, tag: abs_rotvec}}
   - {name: gripper_cmd, arm: main, kind: gripper, gripper_open: 0.04, gripper_closed: -0.01,

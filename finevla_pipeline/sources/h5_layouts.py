@@ -24,12 +24,12 @@ from pathlib import Path
 
 import numpy as np
 
-from finevla_pipeline.sources.robot_bags import frame_image, jpeg, joint_motion
+from finevla_pipeline.sources.robot_bags import frame_image, joint_motion, jpeg, motion_scale
 
 
 def _motion(n: int, fps: float, phase: float) -> tuple[np.ndarray, np.ndarray]:
     t = np.arange(n + 1) / fps
-    q, fing = joint_motion(t, phase, close_at=n / fps / 2)
+    q, fing = joint_motion(t, phase, close_at=n / fps / 2, scale=motion_scale(0, int(phase * 10)))
     return q, fing
 
 

@@ -53,10 +53,16 @@ def _header(ts, ns: int, frame: str = "panda_link0"):
     return ts.types["std_msgs/msg/Header"](stamp=_time(ts, ns), frame_id=frame)
 
 
-def joint_motion(t: np.ndarray, phase: float, close_at: float) -> tuple[np.ndarray, np.ndarray]:
+def motion_scale(seed: int, episode: int) -> np.ndarray:
+    """Per-joint amplitude factors of one recorded episode (demonstrations differ)."""
+    return np.random.default_rng(1000 * seed + episode).uniform(0.6, 1.4, 7)
+
+
+def joint_motion(t: np.ndarray, phase: float, close_at: float,
+                 scale: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(T, 7) arm joints and (T,) finger opening (0.04 open .. 0 closed, closing around
     ``close_at`` seconds) at times ``t``."""
-    amp = np.array([0.5, 0.4, 0.3, 0.6, 0.3, 0.5, 0.4])
+    amp = np.array([0.5, 0.4, 0.3, 0.6, 0.3, 0.5, 0.4]) * (1.0 if scale is None else scale)
     base = np.array([0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.8])
     q = base + amp * np.sin(0.8 * t[:, None] + phase + np.arange(7) * 0.4)
     fing = 0.04 / (1.0 + np.exp(4.0 * (t - close_at)))
@@ -103,9 +109,9 @@ def _joint_msgs(bag: _Bag, spec: BagSpec, t0: int, ep: int) -> None:
     Point, Quat = ts.types["geometry_msgs/msg/Point"], ts.types["geometry_msgs/msg/Quaternion"]
     n = int(spec.seconds * spec.joint_hz) + 1
     t = np.arange(n) / spec.joint_hz
-    phase, mid = 0.7 * ep + 0.3 * spec.seed, spec.seconds / 2
-    q, fing = joint_motion(t, phase, mid)
-    qn, fn = joint_motion(t + 1.0 / spec.joint_hz, phase, mid)
+    phase, mid, scale = 0.7 * ep + 0.3 * spec.seed, spec.seconds / 2, motion_scale(spec.seed, ep)
+    q, fing = joint_motion(t, phase, mid, scale)
+    qn, fn = joint_motion(t + 1.0 / spec.joint_hz, phase, mid, scale)
     for k in range(n):
         if "stops_early" in spec.faults and t[k] > 0.6 * spec.seconds:
             break

@@ -11,6 +11,7 @@ import h5py
 import numpy as np
 import pytest
 
+from finevla_pipeline.canonical.canonicalize import canonicalize_episode
 from finevla_pipeline.config import Hdf5Spec, load_preset
 from finevla_pipeline.sources.h5_layouts import record_maniskill, write_aloha, write_libero, \
     write_robomimic
@@ -46,8 +47,9 @@ def test_libero_file_converts_with_its_instruction_and_both_cameras(tmp_path):
         want = np.concatenate([g["joint_states"][()], g["ee_states"][()], g["gripper_states"][()]], 1)
         np.testing.assert_allclose(vec["observation.state"], want, atol=1e-6)
         np.testing.assert_allclose(vec["action"], f["data/demo_1/actions"][()], atol=1e-6)
-    assert sum(s.state.stop for s in load_preset("libero_panda").slices if s.state) > 0
     assert info["features"]["observation.state"]["shape"] == [15]
+    canon = canonicalize_episode(vec, load_preset("libero_panda"), episode_id="libero/1")
+    assert canon is not None  # the preset covers every dimension of the converted vectors
 
 
 def test_robomimic_file_takes_the_env_name_as_task(tmp_path):
@@ -95,7 +97,7 @@ def test_a_real_maniskill_recording_converts(tmp_path):
     with h5py.File(traj) as f:
         np.testing.assert_allclose(vec["observation.state"], f["traj_0/obs/agent/qpos"][:8], atol=1e-6)
         np.testing.assert_allclose(vec["action"], f["traj_0/actions"][()], atol=1e-6)
-    assert load_preset("maniskill_record_panda").slices[0].state.stop == 7
+    canonicalize_episode(vec, load_preset("maniskill_record_panda"), episode_id="ms/0")
 
 
 # -- bad input --------------------------------------------------------------------------------

@@ -17,8 +17,8 @@ import yaml
 from finevla_pipeline.config import McapSpec
 from finevla_pipeline.sources.mcap import prepare_mcap
 from finevla_pipeline.sources.mcap_read import McapSourceError, bag_info, iter_decoded
-from finevla_pipeline.sources.robot_bags import ARM_JOINTS, BagSpec, joint_motion, topic_map, \
-    write_bag
+from finevla_pipeline.sources.robot_bags import ARM_JOINTS, BagSpec, joint_motion, \
+    motion_scale, topic_map, write_bag
 from finevla_pipeline.sources.writer import ConversionError, read_conversion
 
 REAL = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "real" / "ros2_mcap"
@@ -143,7 +143,7 @@ def test_robot_bags_become_a_lerobot_dataset_with_zero_order_held_state(tmp_path
     vec = open_dataset(out).vectors(1)
     grid = np.arange(61) / 30.0
     held = np.floor(grid * 100.0 + 1e-6) / 100.0  # latest 100 Hz joint message at/before t
-    q, fing = joint_motion(held, phase=0.3, close_at=1.0)
+    q, fing = joint_motion(held, phase=0.3, close_at=1.0, scale=motion_scale(1, 0))
     np.testing.assert_allclose(vec["observation.state"][:, :7], q, atol=1e-5)
     np.testing.assert_allclose(vec["observation.state"][:, 7], fing, atol=1e-5)
     frame = ds[int(ds.meta.episodes[0]["dataset_from_index"]) + 10]

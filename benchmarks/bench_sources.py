@@ -1,0 +1,119 @@
+"""MCAP -> LeRobot conversion speed, and our bag reader against rosbags on the same bag.
+
+    .venv/bin/python benchmarks/bench_sources.py [--seconds 60] [--fps 30] [--size 640x480]
+                                                 [--joint-hz 100] [--json out.json]
+
+The bag (written first, not timed, with rosbags' rosbag2 writer and ROS 2 Humble messages):
+one ``sensor_msgs/CompressedImage`` JPEG camera at ``--fps`` and ``--size``, joint states,
+an EEF pose and joint commands at ``--joint-hz``. Measured in the same run:
+
+- ``decode ours``: every message read and CDR-decoded by ``mcap`` + ``mcap-ros2-support``
+  (``finevla_pipeline.sources.mcap_read.iter_decoded``);
+- ``decode rosbags``: every message read and deserialized by ``rosbags`` (``AnyReader``);
+- ``convert``: ``prepare_mcap`` end to end (read, resample, JPEG decode, LeRobot write with
+  h264 video), and its two halves, ``read+resample`` (``bag_episodes``) and the LeRobot
+  write of those frames.
+
+Real-time factor = recorded seconds / conversion seconds (target >= 5 on 2 cores).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+from finevla_pipeline.config import McapSpec  # noqa: E402
+from finevla_pipeline.sources.mcap import bag_episodes, prepare_mcap  # noqa: E402
+from finevla_pipeline.sources.mcap_read import iter_decoded  # noqa: E402
+from finevla_pipeline.sources.robot_bags import BagSpec, topic_map, write_bag  # noqa: E402
+
+
+def _timed(fn):
+    t0 = time.perf_counter()
+    out = fn()
+    return out, time.perf_counter() - t0
+
+
+def decode_ours(bag: Path) -> int:
+    return sum(1 for _ in iter_decoded(bag))
+
+
+def decode_rosbags(bag: Path) -> int:
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    n = 0
+    with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader:
+        for conn, _t, raw in reader.messages():
+            reader.deserialize(raw, conn.msgtype)
+            n += 1
+    return n
+
+
+def convert_halves(bag: Path, spec: McapSpec, out: Path) -> tuple[float, float]:
+    from finevla_pipeline.sources.writer import Layout, image_size, write_dataset
+
+    eps, t_read = _timed(lambda: list(bag_episodes(bag, spec, bag.name)))
+
+    def layout_of(ep):
+        return Layout(fps=int(spec.fps), state_dim=ep.state.shape[1],
+                      action_dim=ep.action.shape[1],
+                      cameras={c: image_size(v[0]) for c, v in ep.images.items()})
+    _, t_write = _timed(lambda: write_dataset(out, eps, layout_of, "bench/halves", "x", "bench"))
+    return t_read, t_write
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--fps", type=int, default=30)
+    ap.add_argument("--size", default="640x480")
+    ap.add_argument("--joint-hz", type=float, default=100.0)
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args()
+    w, h = (int(x) for x in args.size.split("x"))
+    tmp = Path(tempfile.mkdtemp(prefix="bench_sources."))
+    bag, t_bag = _timed(lambda: write_bag(tmp / "bags" / "minute", BagSpec(
+        seconds=args.seconds, joint_hz=args.joint_hz, camera_hz=args.fps, image_size=(h, w))))
+    size_mb = sum(f.stat().st_size for f in bag.glob("*.mcap")) / 2**20
+    print(f"# bag: {args.seconds:.0f} s, camera {w}x{h} JPEG @ {args.fps} Hz, joints @ "
+          f"{args.joint_hz:.0f} Hz, {size_mb:.1f} MiB (written in {t_bag:.1f} s, not timed)")
+    spec = McapSpec.model_validate({**topic_map(), "fps": args.fps})
+    n_ours, t_ours = _timed(lambda: decode_ours(bag))
+    n_rb, t_rb = _timed(lambda: decode_rosbags(bag))
+    assert n_ours == n_rb, (n_ours, n_rb)
+    _, t_conv = _timed(lambda: prepare_mcap(tmp / "bags", spec, tmp / "out", "bench/mcap"))
+    t_read, t_write = convert_halves(bag, spec, tmp / "halves")
+    rows = {
+        "messages": n_ours, "bag_mib": round(size_mb, 1),
+        "decode_ours_s": round(t_ours, 2), "decode_rosbags_s": round(t_rb, 2),
+        "decode_ours_msgs_per_s": round(n_ours / t_ours), "decode_rosbags_msgs_per_s":
+            round(n_rb / t_rb), "ours_vs_rosbags": round(t_rb / t_ours, 2),
+        "convert_s": round(t_conv, 2), "real_time_factor": round(args.seconds / t_conv, 2),
+        "read_resample_s": round(t_read, 2), "lerobot_write_s": round(t_write, 2),
+        "cpus": os.cpu_count(),
+    }
+    print(f"{'stage':<24}{'seconds':>9}  notes")
+    print(f"{'decode ours':<24}{t_ours:>9.2f}  {rows['decode_ours_msgs_per_s']} msg/s")
+    print(f"{'decode rosbags':<24}{t_rb:>9.2f}  {rows['decode_rosbags_msgs_per_s']} msg/s; "
+          f"ours is {rows['ours_vs_rosbags']:.2f}x rosbags' speed")
+    print(f"{'convert (end to end)':<24}{t_conv:>9.2f}  real-time factor "
+          f"{rows['real_time_factor']:.2f} (target >= 5)")
+    print(f"{'  read + resample':<24}{t_read:>9.2f}")
+    print(f"{'  LeRobot write (h264)':<24}{t_write:>9.2f}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
