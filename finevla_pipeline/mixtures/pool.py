@@ -17,7 +17,7 @@ from pathlib import Path
 
 import polars as pl
 
-from finevla_pipeline.config import Config, HeldOutSpec, SourceConfig, TrainSpec
+from finevla_pipeline.config import Config, SourceConfig, TrainSpec
 from finevla_pipeline.mixtures.text import fg_text
 from finevla_pipeline.storage import DataRoot
 
@@ -48,15 +48,24 @@ def in_bench_split(episode_id: str, fraction: float, salt: str) -> bool:
     return int.from_bytes(h[:8], "big") / 2.0**64 < fraction
 
 
-def _ground_truth(dataset_dir: str | None) -> dict[int, tuple[str, str, str]]:
-    """episode_index -> (env id, task name, variant) from a sim dataset's ground truth."""
-    if not dataset_dir:
-        return {}
-    path = Path(dataset_dir) / "ground_truth.parquet"
-    if not path.is_file():
-        return {}
-    gt = pl.read_parquet(path, columns=["episode_index", "task", "task_name", "variant"])
-    return {int(r[0]): (str(r[1]), str(r[2]), str(r[3])) for r in gt.iter_rows()}
+def _ground_truth(index: pl.DataFrame, src: SourceConfig) -> dict[int, tuple[str, str, str]]:
+    """episode_index -> (env id, task name, variant) from a sim dataset's ground truth.
+
+    A generated (maniskill) source must have one: without it the held-out variants could
+    not be told apart, so its absence is an error, never a silent pass."""
+    dirs = sorted(set(index["dataset_dir"].drop_nulls().to_list())) if index.height else []
+    out: dict[int, tuple[str, str, str]] = {}
+    for d in dirs:
+        path = Path(d) / "ground_truth.parquet"
+        if not path.is_file():
+            if src.format == "maniskill":
+                raise MissingInputError(f"{path}: not found; source {src.name!r} is generated "
+                                        "(maniskill) and its ground truth names the variants "
+                                        "to hold out; materialize raw_episodes again")
+            continue
+        gt = pl.read_parquet(path, columns=["episode_index", "task", "task_name", "variant"])
+        out.update({int(r[0]): (str(r[1]), str(r[2]), str(r[3])) for r in gt.iter_rows()})
+    return out
 
 
 def _fg_table(root: DataRoot, source: str, required: bool) -> dict[str, tuple[str, str]]:
@@ -79,9 +88,10 @@ def _fg_table(root: DataRoot, source: str, required: bool) -> dict[str, tuple[st
     return out
 
 
-def _exclusion(row: dict, kept: dict[str, tuple[bool, str]], held: HeldOutSpec,
-               train: TrainSpec, gt: tuple[str, str, str] | None) -> str | None:
-    eid = row["episode_id"]
+def _exclusion(row: dict, kept: dict[str, tuple[bool, str]], train: TrainSpec,
+               gt: tuple[str, str, str] | None) -> str | None:
+    """Why an episode is in no mixture (None: it is usable)."""
+    eid, held = row["episode_id"], train.held_out
     ok, reason = kept.get(eid, (False, "not in canonical/episodes.parquet"))
     if not ok:
         return f"quality gate: {reason}"
@@ -106,8 +116,7 @@ def source_pool(root: DataRoot, src: SourceConfig, train: TrainSpec, need_fg: bo
                                   "canonical_episodes"), columns=["episode_id", "kept", "reason"])
     kept = {r[0]: (bool(r[1]), str(r[2] or "rejected")) for r in eps.iter_rows()}
     fg = _fg_table(root, src.name, need_fg)
-    dirs = index["dataset_dir"].unique().to_list() if index.height else []
-    gt = _ground_truth(dirs[0] if len(dirs) == 1 else None)
+    gt = _ground_truth(index, src)
     rows = []
     for r in index.iter_rows(named=True):
         g = gt.get(int(r["episode_index"]))
@@ -117,7 +126,7 @@ def source_pool(root: DataRoot, src: SourceConfig, train: TrainSpec, need_fg: bo
                      "task": r["task"], "variant": g[2] if g else None,
                      "raw_instruction": r["task"], "fg_instruction": text,
                      "fg_provenance": prov,
-                     "excluded": _exclusion(r, kept, train.held_out, train, g)})
+                     "excluded": _exclusion(r, kept, train, g)})
     return pl.DataFrame(rows, schema=POOL_SCHEMA)
 
 

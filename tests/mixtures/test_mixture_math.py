@@ -184,3 +184,22 @@ def test_bench_split_is_stable_and_about_the_fraction() -> None:
     assert [e for e in ids[:100] if in_bench_split(e, 0.1, "finevla-bench")] == \
         [e for e in inside if int(e[2:]) < 100]
     assert not any(in_bench_split(e, 0.0, "x") for e in ids)
+
+
+def test_sim_source_without_ground_truth_is_an_error(tmp_path) -> None:
+    """The held-out variants come from a sim dataset's ground truth: no silent pass."""
+    path = tmp_path / "finevla.yaml"
+    path.write_text(yaml.safe_dump({
+        "data_root": str(tmp_path / "data"),
+        "sources": [{"name": "sim", "format": "maniskill", "preset": "maniskill_panda_eef"}]}))
+    cfg = load_config(path)
+    root = DataRoot(cfg.root)
+    _tables(path, root, "sim")
+    dataset = tmp_path / "dataset"
+    dataset.mkdir()
+    index = pl.read_parquet(root.raw_index("sim")).with_columns(
+        dataset_dir=pl.lit(str(dataset)))
+    write_parquet(index, root.raw_index("sim"))
+    with pytest.raises(MissingInputError, match=r"ground_truth.parquet: not found; source "
+                                                r"'sim' is generated"):
+        episode_pool(cfg, need_fg=False)
