@@ -84,7 +84,8 @@ def plan(args: argparse.Namespace, root: Path, source: str) -> list[Stage]:
             pk = f"{h}|{r}"
             stages.append(Stage("train", "policy_checkpoints", pk, root / "policies" / r / h,
                                 {"ops": {"policy_checkpoints": {"config": {
-                                    "preset": args.preset, "resume": True}}}}))
+                                    "preset": args.preset, "resume": True,
+                                    "steps": args.train_steps}}}}))
             stages.append(Stage("evaluate", "policy_evaluations", pk,
                                 root / "eval" / r / h / "summary.json",
                                 {"ops": {"policy_evaluations": {"config": ev}}}))
@@ -183,6 +184,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--tasks", type=lambda s: s.split(","), default=list(SINGLE_TASKS))
     p.add_argument("--episodes-per-variant", type=int, default=30)
     p.add_argument("--eval-episodes", type=int, default=0, help="0: the preset's")
+    p.add_argument("--train-steps", type=int, default=0, help="0: the preset's")
     p.add_argument("--workers", type=int, default=0, help="eval processes (0: every core)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--cli", action="store_true", help="one `dagster asset materialize` per stage")

@@ -68,14 +68,14 @@ class EvalRunConfig(dg.Config):
     ``episodes: 1``). ``tasks`` empty: the evaluated source's sim tasks."""
 
     source: str = ""  # empty: the first maniskill source in train.sources (or all sources)
-    tasks: list[str] = []
+    tasks: list[str] = []  # noqa: RUF012 (dagster.Config copies defaults)
     episodes: int = 10
     seed: int = 0
     exec_steps: int = 0  # 0: the checkpoint's exec_horizon
     max_steps: int = 0  # 0: the task's max_episode_steps
     settle_steps: int = 10
-    guidance: list[float] = [1.0]
-    modes: list[str] = ["fg", "raw"]
+    guidance: list[float] = [1.0]  # noqa: RUF012
+    modes: list[str] = ["fg", "raw"]  # noqa: RUF012
     workers: int = 0  # 0: every core
     videos: int = 2
 

@@ -9,9 +9,8 @@ from pathlib import Path
 
 
 class _Handler(http.server.SimpleHTTPRequestHandler):
-    def list_directory(self, path):  # noqa: ARG002 (stdlib signature)
+    def list_directory(self, path):
         self.send_error(404, "no directory listing")
-        return None
 
     def log_message(self, fmt, *args):  # keep the terminal quiet
         pass

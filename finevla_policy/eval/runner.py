@@ -77,7 +77,7 @@ def _run_batch(specs: list[TrialSpec]) -> list[TrialResult]:
             env = _W["envs"][spec.task] = make_env(spec.task)
         try:
             out.append(run_trial(env, _W["policy"], _W["adapter"], spec, _W["cfg"]))
-        except Exception as err:  # a broken trial keeps its row with the reason
+        except Exception as err:  # noqa: BLE001 (a broken trial keeps its row with the reason)
             out.append(TrialResult(spec=spec, steps=0, seconds=0.0, success_end=False,
                                    success_once=False, error=f"{type(err).__name__}: {err}"))
     return out

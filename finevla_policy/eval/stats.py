@@ -135,7 +135,7 @@ def _mean_boot_ci(boots: list[np.ndarray]) -> tuple[float, float]:
 
 
 def _nanmean(x: list[float]) -> float:
-    x = [v for v in x if v == v]
+    x = [v for v in x if not math.isnan(v)]
     return float(np.mean(x)) if x else float("nan")
 
 
@@ -161,4 +161,4 @@ def paired_bootstrap(a: pl.DataFrame, b: pl.DataFrame, metric: str = "followed",
     boot = s[idx].sum(axis=1) / m[idx].sum(axis=1)
     lo, hi = np.quantile(boot, [0.025, 0.975])
     return {"diff": float(s.sum() / m.sum()), "lo": float(lo), "hi": float(hi),
-            "n": int(j.height), "scenes": int(len(s)), "p_le_0": float((boot <= 0).mean())}
+            "n": int(j.height), "scenes": len(s), "p_le_0": float((boot <= 0).mean())}

@@ -35,7 +35,8 @@ def _materialize(select: str, env: dict, partition: str | None = None) -> None:
            "finevla_pipeline.definitions", "--select", select]
     if partition:
         cmd += ["--partition", partition, "--config-json", json.dumps(RUN_CONFIG)]
-    res = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=900)
+    res = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=900,
+                         check=False)
     assert res.returncode == 0, res.stderr[-4000:]
 
 

@@ -61,4 +61,4 @@ def test_report_renders_in_chromium(tmp_path):
     assert not problems, problems
     assert n_img >= 10 and not broken, broken
     assert cells == 13  # header + 3 ratios x 2 heads x 2 instruction modes
-    assert all(u.startswith("http://127.0.0.1:") or u.startswith("data:") for u in requests)
+    assert all(u.startswith(("http://127.0.0.1:", "data:")) for u in requests)

@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import json
 
+from report_fixture import build_data_root
+
 from finevla_pipeline.report import findings
 from finevla_pipeline.report.collect import collect
 from finevla_pipeline.report.render import write_report
-
-from report_fixture import build_data_root
 
 
 def test_collect_and_write_every_section(tmp_path):
@@ -41,12 +41,12 @@ def test_missing_stages_are_reported_not_fatal(tmp_path):
 
 def _evals(scores: dict[str, float], follow: dict[str, float], s: dict[str, tuple]):
     out = []
-    for k in scores:
+    for k, score in scores.items():
         rate = {"k": 5, "n": 10, "rate": 0.5, "lo": 0.2, "hi": 0.8}
-        g = {"mode": "fg", "guidance": 1.0, "score_id": scores[k], "follow_factor_mean": follow[k],
+        g = {"mode": "fg", "guidance": 1.0, "score_id": score, "follow_factor_mean": follow[k],
              "S_mean": s[k][0], "S_mean_lo": s[k][1], "S_mean_hi": s[k][2],
              "id": {"success": rate}, "tasks": []}
-        raw = {**g, "mode": "raw", "id": {"success": {**rate, "rate": scores[k] / 2}}}
+        raw = {**g, "mode": "raw", "id": {"success": {**rate, "rate": score / 2}}}
         out.append({"ratio": k, "head": "oft", "summary": {"groups": [g, raw]}})
     return out
 
