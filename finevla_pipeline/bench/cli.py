@@ -15,14 +15,16 @@ from finevla_pipeline.config import ConfigError, load_config
 
 
 def _parser() -> argparse.ArgumentParser:
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--config", help="config file (default: $FINEVLA_CONFIG or finevla.yaml)")
     p = argparse.ArgumentParser(prog="finevla bench", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--config", help="config file (default: $FINEVLA_CONFIG or finevla.yaml)")
     sub = p.add_subparsers(dest="cmd", required=True)
-    sub.add_parser("build", help="write bench/items/ from verified annotations and facts")
-    pr = sub.add_parser("predict", help="answer the bench with configured models")
+    sub.add_parser("build", parents=[common],
+                   help="write bench/items/ from verified annotations and facts")
+    pr = sub.add_parser("predict", parents=[common], help="answer the bench with configured models")
     pr.add_argument("models", nargs="+")
-    sc = sub.add_parser("score", help="score the models that have predictions")
+    sc = sub.add_parser("score", parents=[common], help="score the models that have predictions")
     sc.add_argument("models", nargs="*")
     return p
 
