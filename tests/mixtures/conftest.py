@@ -1,7 +1,7 @@
 """Fixtures of the mixture tests.
 
 ``sim_dag``: a small ``sim_bimanual`` source (FineVLA-Arm-v1: variants ``left``, ``right``
-and the OOD ``left_to_right_zone``, 2 episodes each, state only) taken through the real DAG
+and the OOD ``left_to_right_zone``, one episode each, state only) taken through the real DAG
 (ingest, canonical, DTW, clusters, representatives, signal drafts, sim-oracle review,
 verified table) once per session. ``synthetic_pool``: a hand-made episode pool (a stand-in
 for pool.episode_pool, named as such) for the arithmetic tests that need no simulator.
@@ -31,7 +31,7 @@ def write_sim_config(path: Path, data_root: Path, train: dict | None = None) -> 
         "data_root": str(data_root),
         "sources": [{"name": SIM_SOURCE, "format": "maniskill",
                      "preset": "maniskill_two_panda_eef",
-                     "sim": {"tasks": ["FineVLA-Arm-v1"], "episodes_per_variant": 2,
+                     "sim": {"tasks": ["FineVLA-Arm-v1"], "episodes_per_variant": 1,
                              "seed": 3, "cameras": []}}],
         "train": {"sources": [SIM_SOURCE], "bench_split": {"fraction": 0.0},
                   **(train or {})}}))

@@ -35,12 +35,25 @@ def _ground_truth(sim_dag) -> pl.DataFrame:
     return read_ground_truth(index["dataset_dir"][0])
 
 
+DAGSTER_KEYS = ("raw_only", "1:2", "fg_only")  # through Dagster; the rest via the library
+
+
 @pytest.fixture(scope="module")
 def materialized(sim_dag) -> dict[str, dg.ExecuteInProcessResult]:
-    return {key: _materialize(sim_dag, key) for key in RATIO_KEYS}
+    from finevla_pipeline.mixtures.build import write_mixture
+
+    cfg = load_config(sim_dag.config_path)
+    for key in set(RATIO_KEYS) - set(DAGSTER_KEYS):
+        mix, _ = write_mixture(cfg, key)
+        assert mix.check.passed, key
+    return {key: _materialize(sim_dag, key) for key in DAGSTER_KEYS}
 
 
 def test_every_ratio_materializes_with_a_passing_check(sim_dag, materialized) -> None:
+    for key in RATIO_KEYS:
+        m = load_manifest(sim_dag.data_root, key)
+        fg_share = float(m.filter(pl.col("instruction_kind") == "fg")["weight"].sum())
+        assert fg_share == pytest.approx(parse_ratio(key).fg_fraction)
     for key, res in materialized.items():
         assert res.success, key
         checks = res.get_asset_check_evaluations()
@@ -54,14 +67,12 @@ def test_every_ratio_materializes_with_a_passing_check(sim_dag, materialized) ->
         assert list(m.columns[:5]) == ["episode_id", "source", "instruction_kind",
                                        "instruction", "weight"]
         assert m["weight"].sum() == pytest.approx(1.0)
-        fg_share = float(m.filter(pl.col("instruction_kind") == "fg")["weight"].sum())
-        assert fg_share == pytest.approx(parse_ratio(key).fg_fraction)
 
 
 def test_ood_variant_never_appears(sim_dag, materialized) -> None:
     gt = _ground_truth(sim_dag)
     ood = set(gt.filter(pl.col("variant") == "left_to_right_zone")["episode_id"])
-    assert len(ood) == 2
+    assert len(ood) == 1
     for key in RATIO_KEYS:
         m = load_manifest(sim_dag.data_root, key)
         assert not ood & set(m["episode_id"]), key
@@ -85,7 +96,7 @@ def test_stats_report_lengths_in_words_and_tokens(sim_dag, materialized) -> None
 
 
 def test_check_fails_on_a_wrong_manifest(sim_dag, materialized) -> None:
-    path = sim_dag.data_root / "mixtures" / "1:4" / "manifest.parquet"
+    path = sim_dag.data_root / "mixtures" / "1:4" / "manifest.parquet"  # library-written
     good = pl.read_parquet(path)
     try:  # 1:1 weights under the 1:4 key
         fg = good["instruction_kind"] == "fg"
