@@ -22,9 +22,11 @@ from finevla_pipeline.config import VLMSpec
 
 
 def synthetic_frames(ep: BenchEpisode) -> FrameSet:
-    """Frame loader test double: three 32x32 frames of one main view (no video decoding)."""
+    """Frame loader test double: three 32x32 frames of one main view (no video decoding),
+    a square placed by the episode index so that episodes differ."""
     imgs = np.zeros((3, 32, 32, 3), np.uint8)
-    imgs[:, 8:24, 8:24] = (200, 40, 40)
+    x = 2 + 3 * (ep.episode_index % 8)
+    imgs[:, 8:24, x:x + 6] = (200, 40, 40)
     view = ViewFrames("observation.images.base_camera", "main", np.array([0.0, 0.25, 0.5]), imgs)
     return FrameSet(ep.episode_id, (view,), 4.0)
 
