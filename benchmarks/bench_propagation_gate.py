@@ -1,8 +1,8 @@
 """Propagation must be right whatever the clusters are: wrong labels spread, gate vs none.
 
 On a materialized sim source (canonical frames + ``ground_truth.parquet``), for each seed
-the episodes are cut into random clusters (variants and retries mixed on purpose, one to
-three representatives each). Every representative gets a *correct* verified label: the sim
+each task's episodes are cut into random clusters (variants and retries mixed on
+purpose, one to three representatives each). Every representative gets a *correct* verified label: the sim
 oracle's own rendering of its ground-truth steps (what the oracle writes when it corrects).
 Then every member within reach receives a label either by distance only (the old rule:
 every member) or through the facts gate (``review.gate.SignalGate``: the member's signal
@@ -40,28 +40,36 @@ def rep_label(rec) -> str:
                        for k, g in enumerate(t.steps)})
 
 
-def random_clusters(eids: list[str], rng: np.random.Generator) -> pl.DataFrame:
-    k = int(rng.integers(2, max(3, len(eids) // 4)))
-    assign = rng.integers(0, k, len(eids))
-    rows = []
-    for c in range(k):
-        members = [e for e, a in zip(eids, assign, strict=True) if a == c]
-        if not members:
-            continue
-        reps = list(rng.choice(members, size=min(len(members), int(rng.integers(1, 4))),
-                               replace=False))
-        for e in members:
-            d = [0.0 if e == r else float(rng.uniform(0.1, 1.0)) for r in reps]
-            rows.append({"episode_id": e, "cluster": str(c), "is_representative": e in reps,
-                         "rep_episode_ids": reps, "rep_distances": d,
-                         "dist_to_rep": min(d)})
+def random_clusters(by_task: dict[str, list[str]], rng: np.random.Generator) -> pl.DataFrame:
+    """Random clusters inside each task (dedupe clusters per task too), 1-3 reps each."""
+    rows: list[dict] = []
+    for task, eids in sorted(by_task.items()):
+        k = int(rng.integers(1, max(2, len(eids) // 4) + 1))
+        assign = rng.integers(0, k, len(eids))
+        for c in range(k):
+            members = [e for e, a in zip(eids, assign, strict=True) if a == c]
+            if members:
+                rows += _cluster_rows(f"{task}/{c}", members, rng)
     return pl.DataFrame(rows)
+
+
+def _cluster_rows(cluster: str, members: list[str], rng: np.random.Generator) -> list[dict]:
+    reps = list(rng.choice(members, size=min(len(members), int(rng.integers(1, 4))),
+                           replace=False))
+    rows = []
+    for e in members:
+        d = [0.0 if e == r else float(rng.uniform(0.1, 1.0)) for r in reps]
+        rows.append({"episode_id": e, "cluster": cluster, "is_representative": e in reps,
+                     "rep_episode_ids": reps, "rep_distances": d, "dist_to_rep": min(d)})
+    return rows
 
 
 def run_seed(seed: int, truths, source: str, gate) -> dict:
     rng = np.random.default_rng(seed)
-    eids = [episode_id(source, i) for i in sorted(truths)]
-    clusters = random_clusters(eids, rng)
+    by_task: dict[str, list[str]] = {}
+    for i in sorted(truths):
+        by_task.setdefault(str(truths[i].task), []).append(episode_id(source, i))
+    clusters = random_clusters(by_task, rng)
     reps = clusters.filter(pl.col("is_representative"))["episode_id"].to_list()
     rows = [{"episode_id": e, "episode_index": int(e.rsplit("/", 1)[1]), "task": "",
              "provenance": "verified", "steps_json": rep_label(truths[int(e.rsplit("/", 1)[1])])}

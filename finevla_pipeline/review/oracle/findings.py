@@ -28,7 +28,9 @@ class Findings:
     passed: set[str] = field(default_factory=set)
 
     def fail(self, dim: str, step: int | None, msg: str, **kw: Any) -> None:
-        self.items.append(Finding(dim, step, msg, **kw))
+        f = Finding(dim, step, msg, **kw)
+        if f not in self.items:  # the slot and the text check may find the same thing
+            self.items.append(f)
 
     def ok(self, dim: str) -> None:
         self.passed.add(dim)
