@@ -133,14 +133,20 @@ def test_pairing_mode_on_sim(sim_dag, tmp_path) -> None:
     assert share == pytest.approx(1 / 3)
 
 
-def test_export_loads_with_lerobot_dataset(sim_dag, materialized, tmp_path) -> None:
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
+@pytest.fixture(scope="module")
+def sim_export(sim_dag, materialized, tmp_path_factory):
     from finevla_pipeline.cli import main
 
-    out = tmp_path / "export_1-2"
+    out = tmp_path_factory.mktemp("sim_export") / "export_1-2"
     assert main(["mixtures", "--config", str(sim_dag.config_path), "export", "--ratio", "1:2",
                  "--out", str(out)]) == 0
+    return out
+
+
+def test_export_loads_with_lerobot_dataset(sim_dag, sim_export) -> None:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    out = sim_export
     ds = LeRobotDataset("finevla/sim_mix", root=out)
     summary = json.loads((out / "meta" / "finevla_mixture.json").read_text())
     assert ds.num_episodes == summary["episodes"] and ds.num_frames == summary["frames"]
@@ -165,6 +171,34 @@ def test_export_loads_with_lerobot_dataset(sim_dag, materialized, tmp_path) -> N
               ["episode_id"])
     exported = set(ds.hf_dataset.unique("source_episode_id"))
     assert exported == set(m["episode_id"]) and not ood & exported
+
+
+@pytest.mark.timeout(300)
+def test_lerobot_train_on_sim_mixture_export(sim_export, tmp_path) -> None:
+    """``lerobot-train`` (a tiny ACT on state + object state, no camera) trains 2 steps on the
+    exported mixture, with the same command as tests/e2e/test_lerobot_train_export.py."""
+    import importlib.util
+    import os
+    import re
+    import subprocess
+    from pathlib import Path
+
+    e2e = Path(__file__).resolve().parents[1] / "e2e" / "test_lerobot_train_export.py"
+    spec = importlib.util.spec_from_file_location("finevla_e2e_lerobot_train", e2e)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "HF_DATASETS_OFFLINE": "1",
+           "WANDB_MODE": "disabled", "CUDA_VISIBLE_DEVICES": "", "OMP_NUM_THREADS": "2",
+           "HF_HOME": str(tmp_path / "hf_home"), "TOKENIZERS_PARALLELISM": "false"}
+    proc = subprocess.run(mod.lerobot_train_cmd(sim_export, "finevla/sim_mix", tmp_path / "out"),
+                          env=env, capture_output=True, text=True, timeout=280, check=False,
+                          cwd=tmp_path)
+    log = proc.stdout + proc.stderr
+    assert proc.returncode == 0, log[-5000:]
+    frames = json.loads((sim_export / "meta" / "finevla_mixture.json").read_text())["frames"]
+    assert f"dataset.num_frames={frames}" in log
+    assert [s for s, _ in re.findall(r"step:(\d+) smpl:\d+ .*?loss:([0-9.]+)", log)] == \
+        ["1", "2"] and "End of training" in log
 
 
 def _dataset_dir(sim_dag):
