@@ -9,7 +9,14 @@ Per step it reports only what the signals support:
 - end-effector poses (``eef`` slices) add translation direction and extent, rotation axis,
   direction and angle, and the approach direction before contact. Joint-only sources get
   no directions (joint space says nothing about egocentric directions);
-- privileged object names (the sim suite) name the target instead of "the object".
+- privileged object names (the sim suite) name the target instead of "the object", and
+  privileged landmarks (other objects' start positions) what it was set down on top of.
+
+Gripper events are a grasp, a release, or an empty hand opening/closing (``open`` /
+``close``: nothing held, e.g. the hand returning to rest after the last release). A
+release starts where the measured hand has (nearly) opened, not where the command began;
+a joint-only carry ends with a put-down (``place``) step. Head/neck/torso slices move but
+are not arms (:func:`is_body_part`).
 
 Directions are in the robot's egocentric base frame: +x forward, +y left, +z up. A rotation
 direction is as seen looking from the positive end of its axis towards the origin (from

@@ -180,10 +180,11 @@ def _step_facts(demo: Demo, i: int) -> dict[str, Any]:
     obj = target_of(demo)
     tcp0, tcp1 = demo.tcp[t0, a], demo.tcp[t1, a]
     disp = tcp1[:3] - tcp0[:3]
-    dyaw = (_yaw_deg(tcp1[3:]) - _yaw_deg(tcp0[3:]) + 180) % 360 - 180
+    # yaw of the fingers' closing axis, which stays level in every grasp of the suite (top,
+    # side, tilted); the quaternion's Euler yaw is meaningless once the hand points
+    # sideways (the side approach turned "counter-clockwise" into "clockwise")
+    dyaw = (_closing_heading_deg(tcp1[3:]) - _closing_heading_deg(tcp0[3:]) + 180) % 360 - 180
     pose_task = demo.task.env_id == "FineVLA-Pose-v1"
-    if pose_task:  # the hand may point sideways: yaw of the closing axis, which stays level
-        dyaw = (_closing_heading_deg(tcp1[3:]) - _closing_heading_deg(tcp0[3:]) + 180) % 360 - 180
     side = m.info.get("side")
     approach = "from the left side" if side == "left" else "from above"
     others = {}

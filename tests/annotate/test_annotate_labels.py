@@ -213,3 +213,27 @@ def test_real_g1_drafts_match_their_frames(g1_v21, ep):
     assert place.primitive == "place" and place.start_s <= seen["rests"] <= place.end_s + 0.5
     for s, sl in zip(steps, _slots(steps), strict=True):
         assert (sl["action_sequence"]["primitive"] == "release") == (s.primitive == "release")
+
+
+def test_sim_ground_truth_yaw_follows_the_closing_axis_when_the_hand_points_sideways():
+    """The side approach turns a down-pointing hand to point right: the fingers' closing
+    axis turns about 90 degrees counterclockwise (seen from above), whatever the few degrees
+    of jitter; the quaternion's Euler yaw (what the facts used) jumps by 180 degrees with
+    them, since the hand's x axis points straight down."""
+    import math
+
+    from finevla_policy.sim.facts import _closing_heading_deg, _yaw_deg
+    from finevla_policy.sim.programs import _side_quat
+    from finevla_policy.sim.scripted import down_quat
+
+    down = down_quat(0.0)
+    turns, eulers = [], []
+    for jitter in (-3.0, 0.5, 3.0):
+        for tilt in (-2.0, 2.0):
+            side = (Rotation.from_quat(_side_quat(0.0, jitter))
+                    * Rotation.from_euler("x", math.radians(tilt))).as_quat()
+            turns.append((_closing_heading_deg(side) - _closing_heading_deg(down) + 180) % 360
+                         - 180)
+            eulers.append((_yaw_deg(side) - _yaw_deg(down) + 180) % 360 - 180)
+    assert all(80 <= t <= 100 for t in turns), turns
+    assert max(eulers) - min(eulers) > 170, eulers  # the old reading: meaningless here
