@@ -19,7 +19,7 @@ import numpy as np
 
 from finevla_policy.sim.tasks import CONTROL_FREQ, TaskSpec, Variant, select_tasks
 
-GENERATOR_VERSION = 3  # bump when demos, the recorded layout or the GT facts change
+GENERATOR_VERSION = 4  # bump when demos, the recorded layout or the GT facts change
 MANIFEST = "finevla_sim.json"
 
 
