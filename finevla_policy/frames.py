@@ -3,7 +3,8 @@
 ``build_frame_cache(dataset_dir, video_key, size, cache_root)`` decodes every video file of
 ``video_key`` sequentially (PyAV), picks the frame nearest each dataset frame's timestamp
 (episode ``from_timestamp`` + frame_index / fps), resizes to ``size`` x ``size`` and writes
-``<cache_root>/<hash>.npy`` (uint8 [N, size, size, 3], row = the dataset's global ``index``).
+``<cache_root>/<hash>.npy`` (uint8 [N, 3, size, size], channels first like the tensors
+LeRobot hands a policy; row = the dataset's global ``index``).
 The hash covers info.json, the episode metadata, the video files' sizes and mtimes, the key
 and the size, so a changed dataset gets a new cache. Training memory-maps it and gathers
 rows: it never decodes video.
@@ -34,7 +35,7 @@ def cache_key(dataset_dir: Path, video_key: str, size: int) -> str:
              for v in videos]
     eps = [(str(f), f.stat().st_size) for f in
            sorted((dataset_dir / "meta" / "episodes").rglob("*.parquet"))]
-    return content_hash("finevla-frames/1", info, video_key, int(size), stamp, eps)
+    return content_hash("finevla-frames/2", info, video_key, int(size), stamp, eps)
 
 
 def decode_video(path: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -64,7 +65,7 @@ def build_frame_cache(dataset_dir: Path | str, video_key: str, size: int,
         return out
     eps = _episodes(dataset_dir).sort("episode_index")
     total = int(eps["length"].sum())
-    arr = np.zeros((total, size, size, 3), np.uint8)
+    arr = np.zeros((total, 3, size, size), np.uint8)
     fps = float(info["fps"])
     pattern = info["video_path"]
     col = f"videos/{video_key}"
@@ -72,9 +73,8 @@ def build_frame_cache(dataset_dir: Path | str, video_key: str, size: int,
         path = dataset_dir / pattern.format(video_key=video_key, chunk_index=chunk,
                                             file_index=file)
         _fill(arr, path, group, col, fps, size)
-    with atomic_path(out) as tmp:
-        with open(tmp, "wb") as f:
-            np.save(f, arr)
+    with atomic_path(out) as tmp, open(tmp, "wb") as f:
+        np.save(f, arr)
     return out
 
 
@@ -91,9 +91,9 @@ def _fill(arr: np.ndarray, path: Path, group: pl.DataFrame, col: str, fps: float
             img = frames[j]
             if img.shape[0] != size or img.shape[1] != size:
                 img = cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA)
-            arr[start + i] = img
+            arr[start + i] = img.transpose(2, 0, 1)
 
 
 def open_frame_cache(path: Path | str) -> np.ndarray:
-    """Memory-mapped uint8 [N, size, size, 3]."""
+    """Memory-mapped uint8 [N, 3, size, size]."""
     return np.load(path, mmap_mode="r")

@@ -1,0 +1,252 @@
+"""Policy training throughput: our data path and trainer vs LeRobot's, same run, same cores.
+
+    .venv/bin/python benchmarks/bench_train.py [--dataset DIR] [--state-dataset DIR]
+        [--work /tmp/finevla_bench_train] [--batch-size 64] [--batches 30] [--steps 60]
+        [--workers 2] [--threads 2] [--skip-lerobot-train] [--json out.json]
+
+1. Data path (target >= 10x): samples/s of our loader (in-memory chunk sampler + the
+   content-hashed uint8 frame cache, one 128 px camera) vs ``LeRobotDataset`` + torch
+   ``DataLoader`` (action chunk via ``delta_timestamps``, video decoded per sample) on the
+   same LeRobot v3.0 dataset (``--dataset``: e.g. a ``finevla mixtures export``; default: a
+   generated sim dataset, one task, one 128 px camera).
+2. Training (target >= 2x): samples/s of the ``cpu`` preset (state only) vs ``lerobot-train``
+   of ACT sized to a similar parameter count (d128, 2 encoder / 1 decoder layers, no VAE,
+   chunk 16), same batch size, on the state-only twin of the dataset (``--state-dataset``;
+   default: the same sim spec without a camera, so ACT does not add a ResNet).
+   LeRobot's figure is batch / (updt_s + data_s) from its last log window.
+
+A benchmark, not a timed test: on a shared machine compare the ratios of one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import torch
+
+CHUNK = 16
+
+
+def sim_dataset(out: Path, cameras: list[str], episodes: int) -> Path:
+    from finevla_policy.sim.dataset import generate_dataset
+    from finevla_policy.sim.spec import GenerationSpec
+
+    spec = GenerationSpec(tasks=["FineVLA-Approach-v1"], episodes_per_variant=episodes,
+                          seed=0, cameras=cameras, image_size=128)
+    return generate_dataset(spec, out, source="bench", progress=True)
+
+
+def training_set(dataset: Path):
+    """TrainingSet straight from a LeRobot dataset: state = observation.state (+ environment
+    state), action = action, instruction = the episode's task."""
+    from finevla_policy.data import EpisodeArrays, ManifestRow, TrainingSet
+
+    files = sorted((dataset / "data").rglob("*.parquet"))
+    df = pl.concat([pl.read_parquet(f) for f in files]).sort("index")
+    tasks = pl.read_parquet(dataset / "meta" / "tasks.parquet")
+    names = dict(zip(tasks["task_index"].to_list(), tasks["task"].to_list(), strict=True))
+    cols = ["observation.state"] + (["observation.environment_state"]
+                                    if "observation.environment_state" in df.columns else [])
+    eps, rows = [], []
+    for (e,), g in df.group_by(["episode_index"], maintain_order=True):
+        state = np.concatenate([np.stack(g[c].to_numpy()) for c in cols], 1).astype(np.float32)
+        eps.append(EpisodeArrays(f"bench/{e}", state,
+                                 np.stack(g["action"].to_numpy()).astype(np.float32)))
+        rows.append(ManifestRow(len(eps) - 1, str(names.get(int(g["task_index"][0]), "")), 1.0))
+    return TrainingSet(eps, rows, {}, [], "bench")
+
+
+def bench_ours_data(dataset: Path, video_key: str, work: Path, batch: int, batches: int
+                    ) -> dict:
+    from finevla_policy.frames import build_frame_cache, open_frame_cache
+    from finevla_policy.loader import ChunkSampler
+    from finevla_policy.normalize import QuantileNorm
+    from finevla_policy.train import text_table
+
+    ts = training_set(dataset)
+    t0 = time.perf_counter()
+    frames = open_frame_cache(build_frame_cache(dataset, video_key, 128, work / "frames"))
+    cache_s = time.perf_counter() - t0
+    text = text_table(ts, work / "text", 128)
+    allst = np.concatenate([e.state for e in ts.episodes])
+    alla = np.concatenate([e.action for e in ts.episodes])
+    sampler = ChunkSampler(ts, list(range(len(ts.episodes))), QuantileNorm.fit(allst),
+                           QuantileNorm.fit(alla), text, CHUNK)
+    out = {"frame_cache_build_s": cache_s}
+    for name, to_float in (("samples_per_s", False), ("samples_per_s_float", True)):
+        rng = np.random.default_rng(0)
+        t0 = time.perf_counter()
+        for _ in range(batches):
+            idx = sampler.sample_indices(rng, batch)
+            b = sampler._gather(*idx)
+            img = torch.from_numpy(frames[idx[0]])  # uint8 [B, 3, 128, 128]
+            if to_float:  # what LeRobot hands over; our loop does this on the device
+                img = img.float().div_(255)
+            assert img.shape == (batch, 3, 128, 128) and b.action.shape[1] == CHUNK
+        out[name] = batch * batches / (time.perf_counter() - t0)
+    return out
+
+
+def bench_lerobot_data(dataset: Path, video_key: str, batch: int, batches: int,
+                       workers: int) -> dict:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    fps = json.loads((dataset / "meta" / "info.json").read_text())["fps"]
+    ds = LeRobotDataset("finevla/bench", root=dataset,
+                        delta_timestamps={"action": [k / fps for k in range(CHUNK)]})
+    loader = torch.utils.data.DataLoader(ds, batch_size=batch, shuffle=True,
+                                         num_workers=workers, drop_last=True,
+                                         persistent_workers=workers > 0)
+    it, n = iter(loader), 0
+    next(it)  # worker start-up and first decode are not counted
+    t0 = time.perf_counter()
+    while n < batches:
+        try:
+            b = next(it)
+        except StopIteration:
+            it = iter(loader)
+            continue
+        assert b[video_key].shape[-1] == 128 and b["action"].shape[1] == CHUNK
+        n += 1
+    dt = time.perf_counter() - t0
+    return {"samples_per_s": batch * batches / dt, "workers": workers}
+
+
+def bench_ours_train(dataset: Path, work: Path, batch: int, steps: int) -> dict:
+    from finevla_policy.config import preset
+    from finevla_policy.train import train_policy
+
+    p, t = preset("cpu", "oft", train={"steps": steps, "batch_size": batch,
+                                       "warmup_steps": min(10, steps), "val_fraction": 0.0,
+                                       "checkpoint_every": steps, "threads": None})
+    res = train_policy(training_set(dataset), work / "ours_oft", p, t, work / "text",
+                       progress=False)
+    return {"samples_per_s": res.samples_per_s, "steps_per_s": res.steps_per_s,
+            "params": res.params}
+
+
+ACT_ARGS = ["--policy.type=act", "--policy.pretrained_backbone_weights=null",
+            "--policy.device=cpu", "--policy.push_to_hub=false", "--policy.use_vae=false",
+            "--policy.dim_model=128", "--policy.n_heads=4", "--policy.dim_feedforward=512",
+            "--policy.n_encoder_layers=2", "--policy.n_decoder_layers=1",
+            f"--policy.chunk_size={CHUNK}", "--policy.n_action_steps=8"]
+
+
+def bench_lerobot_train(dataset: Path, work: Path, batch: int, steps: int) -> dict:
+    out = work / "lerobot_act"
+    if out.exists():
+        import shutil
+
+        shutil.rmtree(out)
+    exe = str(Path(sys.executable).with_name("lerobot-train"))
+    cmd = [exe, "--dataset.repo_id=finevla/bench_state", f"--dataset.root={dataset}",
+           *ACT_ARGS, "--wandb.enable=false", f"--steps={steps}", f"--batch_size={batch}",
+           "--num_workers=0", "--save_checkpoint=false", f"--log_freq={max(1, steps // 3)}",
+           f"--output_dir={out}"]
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "HF_DATASETS_OFFLINE": "1"}
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=3600,
+                          check=False)
+    log = proc.stdout + proc.stderr
+    if proc.returncode != 0:
+        raise RuntimeError(f"lerobot-train failed ({proc.returncode}):\n{log[-3000:]}")
+    windows = re.findall(r"updt_s:([0-9.]+) data_s:([0-9.]+)", log)
+    params = re.search(r"num_learnable_params=(\d+)", log)
+    u, d = (float(x) for x in windows[-1])
+    return {"samples_per_s": batch / (u + d), "updt_s": u, "data_s": d,
+            "params": int(params.group(1)) if params else None}
+
+
+def bench_sweep(config: str, ratio: str, steps: int, batch: int) -> dict:
+    """cpu-preset steps/s of both heads on a real mixture (FG instruction lengths matter:
+    they set the trunk's sequence length), projected to the 14-policy sweep."""
+    from finevla_pipeline.config import load_config
+    from finevla_pipeline.train_data import build_training_set
+    from finevla_policy.config import PRESETS, preset
+    from finevla_policy.train import train_policy
+
+    cfg = load_config(config)
+    ts = build_training_set(cfg.root, cfg, ratio)
+    full = PRESETS["cpu"]["train"]["steps"]
+    out = {"ratio": ratio, "episodes": len(ts.episodes), "preset_steps": full}
+    for head in ("oft", "flow"):
+        p, t = preset("cpu", head, train={"steps": steps, "batch_size": batch,
+                                          "warmup_steps": min(10, steps), "val_every": steps,
+                                          "checkpoint_every": steps})
+        work = Path(cfg.root) / "bench_sweep" / head
+        res = train_policy(ts, work, p, t, Path(cfg.root) / "cache" / "text", progress=False)
+        out[head] = {"steps_per_s": res.steps_per_s, "params": res.params}
+    per = {h: full / out[h]["steps_per_s"] for h in ("oft", "flow")}
+    out["projected_sweep_h"] = 7 * (per["oft"] + per["flow"]) / 3600
+    return out
+
+
+def _args():
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--dataset", type=Path, help="LeRobot v3.0 dataset with a 128 px camera")
+    p.add_argument("--state-dataset", type=Path, help="the same episodes without a camera")
+    p.add_argument("--camera", default="observation.images.base_camera")
+    p.add_argument("--work", type=Path, default=Path("/tmp/finevla_bench_train"))
+    p.add_argument("--episodes", type=int, default=3, help="sim episodes per variant")
+    p.add_argument("--batch-size", type=int, default=64)
+    p.add_argument("--batches", type=int, default=30)
+    p.add_argument("--steps", type=int, default=60)
+    p.add_argument("--workers", type=int, default=2, help="DataLoader workers (LeRobot)")
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--skip-lerobot-train", action="store_true")
+    p.add_argument("--sweep-config", help="pipeline config whose mixture --sweep-ratio to time")
+    p.add_argument("--sweep-ratio", default="1:2")
+    p.add_argument("--json", type=Path)
+    return p.parse_args()
+
+
+def main() -> int:
+    a = _args()
+    torch.set_num_threads(a.threads)
+    a.work.mkdir(parents=True, exist_ok=True)
+    cam = a.dataset or sim_dataset(a.work / "sim_cam", ["base_camera"], a.episodes)
+    state = a.state_dataset or sim_dataset(a.work / "sim_state", [], a.episodes)
+    res: dict = {"threads": a.threads, "batch_size": a.batch_size, "dataset": str(cam)}
+    res["ours_data"] = bench_ours_data(cam, a.camera, a.work, a.batch_size, a.batches)
+    res["lerobot_data"] = bench_lerobot_data(cam, a.camera, a.batch_size,
+                                             max(3, a.batches // 10), a.workers)
+    res["data_ratio"] = res["ours_data"]["samples_per_s"] / res["lerobot_data"]["samples_per_s"]
+    res["data_ratio_float"] = (res["ours_data"]["samples_per_s_float"]
+                               / res["lerobot_data"]["samples_per_s"])
+    print(f"data path: ours {res['ours_data']['samples_per_s']:.0f} samples/s (uint8 frames; "
+          f"{res['ours_data']['samples_per_s_float']:.0f} with the float conversion), "
+          f"LeRobotDataset+DataLoader({a.workers} workers) "
+          f"{res['lerobot_data']['samples_per_s']:.0f} samples/s -> {res['data_ratio']:.1f}x "
+          f"({res['data_ratio_float']:.1f}x float) (target >= 10x)", flush=True)
+    res["ours_train"] = bench_ours_train(state, a.work, a.batch_size, a.steps)
+    if not a.skip_lerobot_train:
+        res["lerobot_train"] = bench_lerobot_train(state, a.work, a.batch_size, a.steps)
+        res["train_ratio"] = (res["ours_train"]["samples_per_s"]
+                              / res["lerobot_train"]["samples_per_s"])
+        print(f"training: ours cpu preset {res['ours_train']['samples_per_s']:.0f} samples/s "
+              f"({res['ours_train']['params']} params), lerobot-train ACT "
+              f"{res['lerobot_train']['samples_per_s']:.0f} samples/s "
+              f"({res['lerobot_train']['params']} params) -> {res['train_ratio']:.2f}x "
+              "(target >= 2x)", flush=True)
+    if a.sweep_config:
+        res["sweep"] = bench_sweep(a.sweep_config, a.sweep_ratio, a.steps, a.batch_size)
+        s = res["sweep"]
+        print(f"sweep: cpu preset oft {s['oft']['steps_per_s']:.1f} steps/s, flow "
+              f"{s['flow']['steps_per_s']:.1f} steps/s on mixture {s['ratio']} -> 14 "
+              f"policies x {s['preset_steps']} steps ~ {s['projected_sweep_h']:.2f} h")
+    if a.json:
+        a.json.write_text(json.dumps(res, indent=2, default=str))
+    print(json.dumps(res, indent=2, default=str))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
