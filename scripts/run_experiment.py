@@ -75,6 +75,10 @@ def plan(args: argparse.Namespace, root: Path, source: str) -> list[Stage]:
     ev = {**EVAL_PRESETS[args.preset], "workers": args.workers}
     if args.eval_episodes:
         ev["episodes"] = args.eval_episodes
+    if args.eval_max_steps:
+        ev["max_steps"] = args.eval_max_steps
+    if args.videos >= 0:
+        ev["videos"] = args.videos
     stages = [Stage("source", "*verified_annotations", source,
                     root / "verified" / f"{source}.parquet")]
     stages += [Stage("mixture", "training_mixtures", r, root / "mixtures" / r / "manifest.parquet")
@@ -185,6 +189,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes-per-variant", type=int, default=30)
     p.add_argument("--eval-episodes", type=int, default=0, help="0: the preset's")
     p.add_argument("--train-steps", type=int, default=0, help="0: the preset's")
+    p.add_argument("--eval-max-steps", type=int, default=0, help="0: the preset's / task's")
+    p.add_argument("--videos", type=int, default=-1, help="rollout videos per checkpoint "
+                   "(-1: the preset's)")
     p.add_argument("--workers", type=int, default=0, help="eval processes (0: every core)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--cli", action="store_true", help="one `dagster asset materialize` per stage")

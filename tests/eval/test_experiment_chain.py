@@ -18,7 +18,7 @@ pytestmark = [pytest.mark.sim, pytest.mark.slow]
 REPO = Path(__file__).resolve().parents[2]
 ARGS = ["--preset", "smoke", "--ratios", "raw_only,fg_only", "--heads", "oft,flow",
         "--tasks", "color", "--episodes-per-variant", "3", "--eval-episodes", "1",
-        "--workers", "1"]
+        "--workers", "1", "--eval-max-steps", "30"]
 
 
 def _run(out: Path) -> str:
