@@ -135,7 +135,7 @@ def policy_evaluations(context: dg.AssetExecutionContext, config: EvalRunConfig,
     ckpt = root.root / "policies" / ratio / head
     if not (ckpt / "config.json").is_file():
         raise FileNotFoundError(f"{ckpt}: no checkpoint; materialize policy_checkpoints "
-                                f"partition {ratio}|{head} first")
+                                f"partition {head}|{ratio} first")
     src = eval_source(cfg, config.source or _checkpoint_source(ckpt, cfg))
     out = root.root / "eval" / ratio / head
     with timed() as t:
