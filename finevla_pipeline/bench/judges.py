@@ -9,8 +9,9 @@ count the caption's hallucinated action events (SPEC §8).
   named: match; only a compatible value: partial; a contradicting value and not the GT
   one: contradiction; none: omission). Free-text facts (contact region, spatial reference)
   are matched by MiniLM cosine similarity with the caption's sentences, and a closed-
-  vocabulary antonym in the best sentence (left for right, one colour for another) turns a
-  similar sentence into a contradiction. A caption step with an action verb that covers no
+  vocabulary antonym in the best sentence (left for right) turns a similar sentence into a
+  contradiction; a fact about another object (spatial reference, effects) is looked up only
+  in sentences naming that object. A caption step with an action verb that covers no
   GT step and is neither a gripper change beside a matched step nor a repeat of a matched
   neighbour's action is one hallucinated event.
 - :class:`LLMJudge`: any OpenAI-compatible chat model with the judge prompt
@@ -35,9 +36,10 @@ import numpy as np
 
 from finevla_pipeline.bench.facts import AtomicFact
 from finevla_pipeline.bench.scoring import CaptionCounts
-from finevla_pipeline.bench.vocab import COLOUR, DIRECTION, OPPOSITE, PRIMITIVE, vocab
+from finevla_pipeline.bench.vocab import DIRECTION, OPPOSITE, PRIMITIVE, vocab
 
 LABELS = ("match", "partial", "contradiction", "omission")
+FUZZY_CONTAINED = 0.9  # rapidfuzz partial ratio at which a fact's value counts as stated
 GRIPPER_PRIMS = {"grasp", "release"}
 _SENT = re.compile(r"[.;!?]\s+|\n+")
 _RETRY = re.compile(r"tries again|retr(?:y|ies|ying)|second attempt|re-?attempt|misses|fails")
@@ -96,8 +98,12 @@ def align_steps(gt_prims: Sequence[str], caption: Sequence[str]) -> list[int | N
     found = [PRIMITIVE.found(c) for c in caption]
     K, n = len(gt_prims), len(caption)
 
-    def gain(k: int, i: int) -> float:  # a match, plus a bonus for a step naming few actions
-        return 1.0 + 0.1 / len(found[i]) if gt_prims[k] in found[i] else 0.0
+    def gain(k: int, i: int) -> float:
+        """A match, plus a bonus for a step naming few actions; among equal alignments the
+        one that puts each GT step on the earliest caption step wins."""
+        if gt_prims[k] not in found[i]:
+            return 0.0
+        return 1.0 + 0.1 / len(found[i]) - 1e-3 * i / max(1, n)
 
     best = np.zeros((K + 1, n + 1))
     for k in range(1, K + 1):
@@ -173,8 +179,9 @@ class StructuredJudge:
         claim = f.text.split(": ", 1)[-1]
         emb = self.embedder.embed([claim] + sents)
         cos = emb[1:] @ emb[0]
-        sims = [max(float(c), fuzz.partial_ratio(f.value.lower(), s.lower()) / 100.0)
-                for c, s in zip(cos, sents, strict=True)]
+        fuzzy = [fuzz.partial_ratio(f.value.lower(), s.lower()) / 100.0 for s in sents]
+        sims = [max(float(c), z if z >= FUZZY_CONTAINED else 0.0)
+                for c, z in zip(cos, fuzzy, strict=True)]
         j = int(np.argmax(sims))
         s, sent = sims[j], sents[j]
         if s < self.partial_threshold:
@@ -189,6 +196,8 @@ def _scope(f: AtomicFact, ctx: str) -> str:
     key = {"base": r"\bbase\b", "camera": r"\bcamera\b"}.get(f.slot)
     if f.slot == "effect":
         key = re.escape(f.text.removeprefix("The ").split(" is ")[0].lower())
+    if f.slot == "spatial_reference" and " of " in f.value:  # the reference object named
+        key = re.escape(f.value.split(" of ", 1)[1].removeprefix("the ").lower())
     if key is None:
         return ctx
     return " ".join(s for s in sentences(ctx) if re.search(key, s.lower()))
@@ -246,7 +255,7 @@ def _attempts_said(low: str) -> float | None:
 
 def _antonym(value: str, sentence: str) -> bool:
     """True when the sentence names a contradicting closed-vocabulary term of ``value``."""
-    for voc in (DIRECTION, COLOUR):
+    for voc in (DIRECTION,):
         mine, theirs = voc.found(value), voc.found(sentence)
         if mine and not (mine & theirs) and any(voc.contradicts(a, b) for a in mine
                                                 for b in theirs):

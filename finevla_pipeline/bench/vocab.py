@@ -47,24 +47,28 @@ def _v(name: str, forms: dict[str, tuple[str, ...]], compatible: tuple[tuple[str
 
 # primitives of the sim's scripted steps (facts.PRIMITIVES) and of real annotations
 PRIMITIVE = _v("primitive", {
-    "reach": ("reach(?:es|ing)?", "approach(?:es|ing)?", "moves? (?:the gripper )?(?:to|toward|towards|over|above)",
-              "goes to"),
+    "reach": ("reach(?:es|ing)?", "approach(?:es|ing)?", "goes to",
+              "(?:moves?|goes|travels?) [a-z0-9 ,.]{0,40}?(?:to|toward|towards|over|above) the"),
     "descend": ("descend(?:s|ing)?", "moves? down", "lowers? the gripper", "goes down"),
-    "grasp": ("grasp(?:s|ing)?", "grip(?:s|ping)?", "closes? the gripper", "picks? up",
-              "grabs?", "closes? (?:its |the )?fingers"),
-    "retry": ("retr(?:y|ies|ying)", "tries again", "re-?attempts?", "backs? off"),
+    "grasp": ("grasp(?:s|ing)?", "grip(?:s|ping)?", "closes? (?:its |the )?(?:gripper|fingers)",
+              "picks? up", "grabs?"),
+    "retry": ("retr(?:y|ies|ying)", "tries again", "re-?attempts?", "backs? off",
+              "opens? (?:its |the )?gripper again", "did not hold", "misses"),
     "lift": ("lift(?:s|ing)?", "raises?", "picks? up"),
-    "carry": ("carr(?:y|ies|ying)", "transports?", "moves? (?:it|the \\w+(?: \\w+)?) (?:to|toward|towards|over)"),
+    "carry": ("carr(?:y|ies|ying)", "transports?",
+              ("moves? (?:it|the [a-z]+(?: [a-z]+)?) (?:[a-z]+ )?(?:backward|forward|left|right|"
+              "up|down|to|toward|towards|over|across)")),
     "lower": ("lower(?:s|ing)?", "puts? (?:it )?down", "sets? (?:it )?down", "places?"),
-    "release": ("releases?", "opens? the gripper", "lets? go", "drops?", "opens? (?:its |the )?fingers"),
-    "retreat": ("retreats?", "withdraws?", "moves? away", "moves? (?:back )?up(?:ward)? and away",
-                "backs? away"),
+    "release": ("releases?", "opens? (?:its |the )?(?:gripper|fingers)", "lets? go", "drops?"),
+    "retreat": ("retreats?", "withdraws?", "moves? away", "backs? away",
+                "moves? [a-z0-9 ]{0,30}?away from"),
     "rotate": ("rotat(?:e|es|ing)", "turns?", "twists?"),
     "tilt": ("tilt(?:s|ing)?", "tips?", "stands? (?:it|the \\w+) up"),
-    "hold": ("holds?", "keeps? (?:it|the \\w+) (?:still|steady)"),
+    "hold": ("hold(?:s|ing)?", "keeps? (?:it|the \\w+) (?:still|steady)"),
     "push": ("push(?:es|ing)?", "shoves?", "slides?"),
 }, compatible=(("grasp", "lift"), ("descend", "lower"), ("lower", "release"), ("reach", "descend"),
-               ("carry", "lower"), ("carry", "reach"), ("retreat", "retry")))
+               ("carry", "lower"), ("carry", "reach"), ("retreat", "retry"), ("release", "retry"),
+               ("retry", "reach")))
 
 ARM = _v("arm", {
     "left arm": ("left arm", "left gripper", "left hand", "left robot"),
@@ -100,7 +104,8 @@ ROTATION = _v("rotation", {
 })
 
 APPROACH = _v("approach", {
-    "from above": ("from above", "from the top", "top-down", "from overhead", "vertically"),
+    "from above": ("from above", "from the top", "top-down", "from overhead", "vertically",
+                   "(?:comes?|coming) (?:in )?(?:moving )?(?:straight )?down", "straight down onto"),
     "from the left side": ("from (?:the |its )?left(?: side)?",),
     "from the right side": ("from (?:the |its )?right(?: side)?",),
     "from the front": ("from (?:the )?front",),
