@@ -226,3 +226,23 @@ def load_ground_truth(dataset_dir: Path) -> dict[int, EpisodeTruth]:
     df = read_ground_truth(dataset_dir)
     path = ground_truth_path(dataset_dir)
     return {t.episode_index: t for t in (episode_truth(r, path) for r in df.iter_rows(named=True))}
+
+
+def load_tcp_tracks(dataset_dir: Path) -> dict[int, dict[str, np.ndarray]]:
+    """episode_index -> {arm: TCP pose per frame ``(T, 7)``: x, y, z, qx, qy, qz, qw}, read
+    from the recorded ``observation.state`` (the layout of :func:`features`); arms are
+    ``main`` for one arm, ``left``/``right`` for two. {} when the dataset has no frames."""
+    files = sorted((Path(dataset_dir) / "data").rglob("*.parquet"))
+    if not files:
+        return {}
+    df = pl.concat([pl.read_parquet(f, columns=["episode_index", "frame_index",
+                                                "observation.state"]) for f in files])
+    df = df.sort("episode_index", "frame_index")
+    width = len(df["observation.state"][0])
+    arms = ["main"] if width == STATE_PER_ARM else ["left", "right"]
+    out: dict[int, dict[str, np.ndarray]] = {}
+    for (idx,), g in df.group_by(["episode_index"], maintain_order=True):
+        state = np.asarray(g["observation.state"].to_list(), dtype=np.float64)
+        out[int(idx)] = {a: state[:, k * STATE_PER_ARM + 7: k * STATE_PER_ARM + 14]
+                         for k, a in enumerate(arms)}
+    return out

@@ -30,3 +30,11 @@ def test_ground_truth_of_a_second_sim_source_joins_on_episode_id(tmp_path) -> No
     ids = pl.DataFrame({"episode_id": [episode_id(src.name, i) for i in range(2)]})
     gt = pl.read_parquet(ddir / "ground_truth.parquet")
     assert ids.join(gt, on="episode_id", how="inner").height == 2
+    # the recorded TCP tracks the oracle judges words against, one per episode
+    from finevla_policy.sim.recording import load_tcp_tracks
+
+    tracks = load_tcp_tracks(ddir)
+    assert sorted(tracks) == [0, 1] and list(tracks[0]) == ["main"]
+    tcp = tracks[0]["main"]
+    assert tcp.shape == (truths[0].steps[-1].end, 7)
+    assert abs(float((tcp[:, 3:] ** 2).sum(axis=1).max()) - 1.0) < 1e-3

@@ -135,3 +135,27 @@ def test_minor_axis_contradiction_fails_and_omission_passes() -> None:
     spans = {k: {"_span_s": v["_span_s"]} for k, v in slots.items()}
     assert oracle.judge(steps, spans, t).failed == ["motion_direction"]
     assert "motion_direction" in oracle.judge(steps, slots, t).failed
+
+
+def test_recorded_tcp_judges_an_axis_the_gt_words_leave_out() -> None:
+    """The GT step words name no lateral motion for the lift; the recorded TCP shows 3 cm to
+    the left, so 'up and right' is wrong and 'up and left' is right."""
+    import numpy as np
+
+    t = _truths()["colour_red"]
+    steps, slots = rendered_draft(t)
+    lift = next(k for k, g in enumerate(t.steps) if g.name == "lift")
+    g = t.steps[lift]
+    tcp = np.zeros((t.steps[-1].end, 7))
+    tcp[:, 6] = 1.0  # identity rotation
+    for axis, metres in ((2, 0.08), (1, 0.03)):  # the lift: 8 cm up, 3 cm left
+        tcp[g.start:g.end, axis] = np.linspace(0, metres, g.end - g.start)
+        tcp[g.end:, axis] = metres
+    t.tcp = {"main": tcp}
+    spans = {k: {"_span_s": v["_span_s"]} for k, v in slots.items()}
+    key = f"Step{lift + 1}"
+    steps[key] = steps[key].replace("up about", "up and left about")
+    assert oracle.review_draft(steps, spans, t)[1] is None
+    steps[key] = steps[key].replace("up and left", "up and right")
+    j = oracle.judge(steps, spans, t)
+    assert j.failed == ["motion_direction"] and any("recorded" in f.message for f in j.findings)

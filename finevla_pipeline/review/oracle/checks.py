@@ -241,7 +241,7 @@ def check_rotation(c: StepCtx, claim: tuple[str | None, str | None, float | None
         elif not small:
             c.fail("motion_direction", f"rotates {rdir} by about {round(rdeg or 0)} degrees; "
                    "the ground truth has no rotation there")
-    elif not (small and abs(yaw) < tol.align_rotation_deg):
+    else:  # the GT turns the other way by at least gt_rotation_deg: wrong, however small
         c.fail("motion_direction", f"rotates {rdir}; the ground truth rotates {gdir} by about "
                f"{round(abs(yaw))} degrees")
 

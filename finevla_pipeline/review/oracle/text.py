@@ -19,6 +19,9 @@ from __future__ import annotations
 
 import re
 
+import numpy as np
+from scipy.spatial.transform import Rotation
+
 from finevla_pipeline.review.oracle.checks import StepCtx, bad_directions, check_rotation
 from finevla_pipeline.review.oracle.common import COLOURS, NOUN_ALIASES, NOUNS
 from finevla_pipeline.review.oracle.draft import DStep
@@ -33,11 +36,53 @@ _SIDE_OF = {"left": "right", "right": "left", "front": "backward", "back": "forw
 # --------------------------------------------------------------------------- text vs GT
 
 
+_AXIS_SIGN = {"forward": (0, 1), "backward": (0, -1), "left": (1, 1), "right": (1, -1),
+              "up": (2, 1), "down": (2, -1)}
+_ROT_AXIS = {"forward": 0, "lateral": 1, "left-right": 1, "vertical": 2}
+MIN_RECORDED_M = 0.01  # a recorded travel against a claimed direction: wrong above this
+MIN_RECORDED_DEG = 10.0  # a recorded turn against a claimed rotation: wrong above this
+
+
+def _track(c: StepCtx) -> np.ndarray | None:
+    """The recorded TCP poses over the step's span (the GT arm's), when the GT has them."""
+    tcp, p, span = c.truth.tcp, c.a.primary, c.d.span
+    if not tcp or p is None or span is None:
+        return None
+    arm = p.arm if p.arm in tcp else next(iter(tcp)) if len(tcp) == 1 else None
+    if arm is None:
+        return None
+    a, b = max(0, span[0]), min(len(tcp[arm]), span[1])
+    return tcp[arm][a:b] if b - a >= 2 else None
+
+
+def recorded_against(c: StepCtx, dirs: tuple[str, ...]) -> list[str]:
+    """Claimed directions the recorded TCP travel over the step's span goes against."""
+    tr = _track(c)
+    if tr is None:
+        return []
+    d = tr[-1, :3] - tr[0, :3]
+    return [f"{w} (recorded: {OPPOSITE[w]} {abs(d[i]) * 100:.0f} cm)" for w in dirs
+            for i, sgn in [_AXIS_SIGN[w]] if d[i] * sgn <= -MIN_RECORDED_M]
+
+
+def recorded_turn_against(c: StepCtx, rdir: str, axis: str) -> str | None:
+    tr = _track(c)
+    if tr is None or axis not in _ROT_AXIS or rdir not in ("clockwise", "counterclockwise"):
+        return None
+    rv = (Rotation.from_quat(tr[-1, 3:7]) * Rotation.from_quat(tr[0, 3:7]).inv()).as_rotvec()
+    comp = float(np.degrees(rv[_ROT_AXIS[axis]])) * (1 if rdir == "counterclockwise" else -1)
+    return None if comp > -MIN_RECORDED_DEG else (
+        f"rotates {rdir} about the {axis} axis; the recorded turn is {abs(comp):.0f} degrees "
+        "the other way")
+
+
 def _check_motion(c: StepCtx, tf: TextFacts) -> None:
     if not tf.motion or not c.ctx:
         return
     dirs = tuple(dict.fromkeys(tf.motion))
     bad = bad_directions(dirs, tf.extent_m, c)
+    bad += [b for b in recorded_against(c, dirs) if b.split()[0] not in
+            {x.split()[0] for x in bad}]
     bad += [f"{w} (the verb says {OPPOSITE[w]})" for w in dirs
             if OPPOSITE[w] in tf.implied and OPPOSITE[w] not in dirs]
     if bad:
@@ -58,6 +103,9 @@ def _check_rotation_words(c: StepCtx, tf: TextFacts) -> None:
         return
     axis = "vertical" if not axes or axes[0] == "vertical" else axes[0]
     axis = "lateral" if axis == "left-right" else axis
+    rec = recorded_turn_against(c, norm_rotation(tf.rotations[0]) or "", axis)
+    if rec:
+        c.fail("motion_direction", rec)
     deg = re.search(r"(\d+(?:\.\d+)?)\s*degrees", c.d.text.lower())
     check_rotation(c, (norm_rotation(tf.rotations[0]), axis,
                        float(deg.group(1)) if deg else None))

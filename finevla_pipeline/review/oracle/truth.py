@@ -4,7 +4,7 @@ read through :func:`finevla_policy.sim.recording.load_ground_truth` (the one rea
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -14,6 +14,7 @@ from finevla_policy.sim.recording import (
     EpisodeTruth,
     episode_truth,
     load_ground_truth,
+    load_tcp_tracks,
 )
 from finevla_policy.vocab import direction_words, norm_rotation
 
@@ -103,6 +104,7 @@ class Truth:
     objects: list[str]
     zones: list[str]
     record: EpisodeTruth | None = None  # the typed GT row (variant, labels, ...) when known
+    tcp: dict[str, Any] | None = None  # arm -> recorded TCP pose per frame (T, 7), if read
 
     @property
     def target(self) -> dict[str, Any]:
@@ -155,11 +157,13 @@ def truth_from_row(r: dict[str, Any]) -> Truth | None:
 @dataclass
 class GroundTruth:
     by_episode: dict[int, EpisodeTruth]
+    tcp: dict[int, dict[str, Any]] = field(default_factory=dict)
 
     @classmethod
     def load(cls, dataset_dir: Path) -> GroundTruth:
+        """The GT table, plus the recorded TCP tracks when the dataset has its frames."""
         try:
-            return cls(load_ground_truth(dataset_dir))
+            return cls(load_ground_truth(dataset_dir), load_tcp_tracks(dataset_dir))
         except FileNotFoundError as err:
             raise OracleError(f"{err} (written by finevla_policy.sim)") from err
         except ValueError as err:
@@ -167,4 +171,7 @@ class GroundTruth:
 
     def truth(self, episode_index: int) -> Truth | None:
         r = self.by_episode.get(episode_index)
-        return None if r is None else truth_of(r)
+        t = None if r is None else truth_of(r)
+        if t is not None:
+            t.tcp = self.tcp.get(episode_index)
+        return t
