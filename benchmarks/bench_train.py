@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/bench_train.py [--dataset DIR] [--state-dataset DIR]
         [--work /tmp/finevla_bench_train] [--batch-size 64] [--batches 30] [--steps 60]
-        [--workers 2] [--threads 2] [--skip-lerobot-train] [--json out.json]
+        [--workers 2] [--threads 1] [--skip-lerobot-train] [--json out.json]
 
 1. Data path (target >= 10x): samples/s of our loader (in-memory chunk sampler + the
    content-hashed uint8 frame cache, one 128 px camera) vs ``LeRobotDataset`` + torch
@@ -127,7 +127,7 @@ def bench_ours_train(dataset: Path, work: Path, batch: int, steps: int) -> dict:
 
     p, t = preset("cpu", "oft", train={"steps": steps, "batch_size": batch,
                                        "warmup_steps": min(10, steps), "val_fraction": 0.0,
-                                       "checkpoint_every": steps, "threads": None})
+                                       "checkpoint_every": steps})
     res = train_policy(training_set(dataset), work / "ours_oft", p, t, work / "text",
                        progress=False)
     return {"samples_per_s": res.samples_per_s, "steps_per_s": res.steps_per_s,
@@ -141,7 +141,8 @@ ACT_ARGS = ["--policy.type=act", "--policy.pretrained_backbone_weights=null",
             f"--policy.chunk_size={CHUNK}", "--policy.n_action_steps=8"]
 
 
-def bench_lerobot_train(dataset: Path, work: Path, batch: int, steps: int) -> dict:
+def bench_lerobot_train(dataset: Path, work: Path, batch: int, steps: int, threads: int
+                        ) -> dict:
     out = work / "lerobot_act"
     if out.exists():
         import shutil
@@ -152,7 +153,8 @@ def bench_lerobot_train(dataset: Path, work: Path, batch: int, steps: int) -> di
            *ACT_ARGS, "--wandb.enable=false", f"--steps={steps}", f"--batch_size={batch}",
            "--num_workers=0", "--save_checkpoint=false", f"--log_freq={max(1, steps // 3)}",
            f"--output_dir={out}"]
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "HF_DATASETS_OFFLINE": "1"}
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "HF_DATASETS_OFFLINE": "1",
+           "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=3600,
                           check=False)
     log = proc.stdout + proc.stderr
@@ -200,7 +202,8 @@ def _args():
     p.add_argument("--batches", type=int, default=30)
     p.add_argument("--steps", type=int, default=60)
     p.add_argument("--workers", type=int, default=2, help="DataLoader workers (LeRobot)")
-    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch threads of both trainers (lerobot-train via OMP_NUM_THREADS)")
     p.add_argument("--skip-lerobot-train", action="store_true")
     p.add_argument("--sweep-config", help="pipeline config whose mixture --sweep-ratio to time")
     p.add_argument("--sweep-ratio", default="1:2")
@@ -228,7 +231,8 @@ def main() -> int:
           f"({res['data_ratio_float']:.1f}x float) (target >= 10x)", flush=True)
     res["ours_train"] = bench_ours_train(state, a.work, a.batch_size, a.steps)
     if not a.skip_lerobot_train:
-        res["lerobot_train"] = bench_lerobot_train(state, a.work, a.batch_size, a.steps)
+        res["lerobot_train"] = bench_lerobot_train(state, a.work, a.batch_size, a.steps,
+                                                   a.threads)
         res["train_ratio"] = (res["ours_train"]["samples_per_s"]
                               / res["lerobot_train"]["samples_per_s"])
         print(f"training: ours cpu preset {res['ours_train']['samples_per_s']:.0f} samples/s "
