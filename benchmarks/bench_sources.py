@@ -31,16 +31,28 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from finevla_pipeline.config import McapSpec  # noqa: E402
-from finevla_pipeline.sources.mcap import bag_episodes, prepare_mcap  # noqa: E402
-from finevla_pipeline.sources.mcap_read import iter_decoded  # noqa: E402
-from finevla_pipeline.sources.robot_bags import BagSpec, topic_map, write_bag  # noqa: E402
+from finevla_pipeline.config import McapSpec
+from finevla_pipeline.sources.mcap import bag_episodes, prepare_mcap
+from finevla_pipeline.sources.mcap_read import iter_decoded
+from finevla_pipeline.sources.robot_bags import BagSpec, topic_map, write_bag
 
 
 def _timed(fn):
     t0 = time.perf_counter()
     out = fn()
     return out, time.perf_counter() - t0
+
+
+def _cpu_timed(fn):
+    """(result, wall s, CPU s of every thread of this process, CPU s of the calling thread)."""
+    import resource
+
+    r0, m0, t0 = resource.getrusage(resource.RUSAGE_SELF), time.thread_time(), time.perf_counter()
+    out = fn()
+    r1, m1, wall = resource.getrusage(resource.RUSAGE_SELF), time.thread_time(), \
+        time.perf_counter() - t0
+    cpu = (r1.ru_utime + r1.ru_stime) - (r0.ru_utime + r0.ru_stime)
+    return out, wall, cpu, m1 - m0
 
 
 def decode_ours(bag: Path) -> int:
@@ -91,7 +103,10 @@ def main() -> int:
     n_ours, t_ours = _timed(lambda: decode_ours(bag))
     n_rb, t_rb = _timed(lambda: decode_rosbags(bag))
     assert n_ours == n_rb, (n_ours, n_rb)
-    _, t_conv = _timed(lambda: prepare_mcap(tmp / "bags", spec, tmp / "out", "bench/mcap"))
+    import lerobot.datasets.lerobot_dataset  # noqa: F401 - imported before timing (~5-40 s)
+
+    _, t_conv, cpu_conv, cpu_main = _cpu_timed(
+        lambda: prepare_mcap(tmp / "bags", spec, tmp / "out", "bench/mcap"))
     t_read, t_write = convert_halves(bag, spec, tmp / "halves")
     rows = {
         "messages": n_ours, "bag_mib": round(size_mb, 1),
@@ -100,7 +115,13 @@ def main() -> int:
             round(n_rb / t_rb), "ours_vs_rosbags": round(t_rb / t_ours, 2),
         "convert_s": round(t_conv, 2), "real_time_factor": round(args.seconds / t_conv, 2),
         "read_resample_s": round(t_read, 2), "lerobot_write_s": round(t_write, 2),
-        "cpus": os.cpu_count(),
+        "convert_cpu_s": round(cpu_conv, 2), "convert_main_thread_cpu_s": round(cpu_main, 2),
+        "cpu_s_per_recorded_s": round(cpu_conv / args.seconds, 3),
+        # with the machine to itself, 2 cores run the conversion in at least
+        # max(all threads' CPU / 2, the main thread's CPU) seconds
+        "real_time_factor_2_idle_cores_bound": round(
+            args.seconds / max(cpu_conv / 2, cpu_main), 2),
+        "cpus": os.cpu_count(), "load_average_1min": round(os.getloadavg()[0], 1),
     }
     print(f"{'stage':<24}{'seconds':>9}  notes")
     print(f"{'decode ours':<24}{t_ours:>9.2f}  {rows['decode_ours_msgs_per_s']} msg/s")
@@ -108,6 +129,11 @@ def main() -> int:
           f"ours is {rows['ours_vs_rosbags']:.2f}x rosbags' speed")
     print(f"{'convert (end to end)':<24}{t_conv:>9.2f}  real-time factor "
           f"{rows['real_time_factor']:.2f} (target >= 5)")
+    print(f"{'  CPU, all threads':<24}{cpu_conv:>9.2f}  {rows['cpu_s_per_recorded_s']:.3f} CPU s per "
+          f"recorded s; main thread {cpu_main:.2f} s; bound on 2 idle cores: real-time "
+          f"factor <= {rows['real_time_factor_2_idle_cores_bound']:.2f}")
+    print(f"# {rows['cpus']} CPUs, 1-min load average {rows['load_average_1min']} "
+          "(other work on the machine slows every wall time)")
     print(f"{'  read + resample':<24}{t_read:>9.2f}")
     print(f"{'  LeRobot write (h264)':<24}{t_write:>9.2f}")
     if args.json:

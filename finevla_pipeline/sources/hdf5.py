@@ -30,8 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from finevla_pipeline.config import Hdf5Spec
-from finevla_pipeline.sources.writer import Episode, Layout, Rejected, image_size, \
-    write_dataset
+from finevla_pipeline.sources.writer import Episode, Layout, Rejected, image_size, write_dataset
 from finevla_pipeline.storage import content_hash, file_hash
 
 LAYOUT_FPS = {"robomimic": 20.0, "aloha": 50.0, "maniskill": 20.0}
@@ -285,7 +284,7 @@ def _fps(spec: Hdf5Spec, first: Path) -> int:
     import h5py
 
     if spec.fps is not None:
-        return int(round(spec.fps))
+        return round(spec.fps)
     layout = spec.layout
     if layout == "auto":
         with h5py.File(first, "r") as f:

@@ -19,7 +19,7 @@ from typing import Any
 
 import yaml
 
-from finevla_pipeline.sources.suggest import suggest_from_names, suggest_from_width
+from finevla_pipeline.sources.suggest import suggest_from_names
 
 STATE_HINTS = ("joint_states", "state", "pose", "odom", "gripper")
 ACTION_HINTS = ("cmd", "command", "target", "goal", "action", "desired")
@@ -128,12 +128,12 @@ def inspect_mcap(path: Path) -> Report:
     bags = list_bags(path)
     rep = Report(path, "mcap")
     info = bag_info(bags[0])
+    span = ((info.end_ns or 0) - (info.start_ns or 0)) * 1e-9
+    scan = "yes" if info.has_summary else "no (linear scan)"
     rep.summary += [f"bags: {len(bags)} (showing {bags[0].name})",
-                    f"files: {', '.join(f.name for f in info.files)}; summary section: "
-                    f"{'yes' if info.has_summary else 'no (linear scan)'}",
+                    f"files: {', '.join(f.name for f in info.files)}; summary section: {scan}",
                     f"messages: {info.message_count}, all decoded: {info.decoded}",
-                    f"log time: {info.start_ns} .. {info.end_ns} ns "
-                    f"({((info.end_ns or 0) - (info.start_ns or 0)) * 1e-9:.3f} s)"]
+                    f"log time: {info.start_ns} .. {info.end_ns} ns ({span:.3f} s)"]
     if info.metadata:
         rep.summary.append(f"metadata records: {json.dumps(info.metadata)[:200]}")
     first = _first_messages(bags[0], [t for t, ti in info.topics.items() if ti.count])
@@ -160,7 +160,7 @@ def inspect_mcap(path: Path) -> Report:
     fps = 30
     if cams:
         cam_rates = [info.topics[c].rate_hz for c in cams.values() if info.topics[c].rate_hz]
-        fps = int(round(min(cam_rates))) if cam_rates else fps
+        fps = round(min(cam_rates)) if cam_rates else fps
     elif rates:
         fps = int(min(30, round(max(rates))))
     mc: dict[str, Any] = {"fps": fps, "state": state or [{"topic": "/joint_states"}]}
@@ -204,8 +204,14 @@ def _attach_field_map(block: dict, fm: dict) -> None:
 def inspect_hdf5(path: Path) -> Report:
     import h5py
 
-    from finevla_pipeline.sources.hdf5 import LAYOUT_FPS, default_keys, detect_layout, \
-        episode_groups, file_task, h5_files
+    from finevla_pipeline.sources.hdf5 import (
+        LAYOUT_FPS,
+        default_keys,
+        detect_layout,
+        episode_groups,
+        file_task,
+        h5_files,
+    )
 
     files = h5_files(path)
     rep = Report(path, "hdf5")
@@ -271,8 +277,8 @@ def inspect_lerobot(path: Path) -> Report:
 
     info = read_info(path)
     rep = Report(path, "lerobot")
-    rep.summary += [f"codebase_version: {info.get('codebase_version')}, fps: {info.get('fps')}, "
-                    f"robot_type: {info.get('robot_type')}",
+    rep.summary += [(f"codebase_version: {info.get('codebase_version')}, fps: {info.get('fps')}, "
+                     f"robot_type: {info.get('robot_type')}"),
                     f"episodes: {info.get('total_episodes')}, frames: {info.get('total_frames')}"]
     feats = info.get("features", {})
     for key, ft in feats.items():

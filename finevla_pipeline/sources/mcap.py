@@ -38,8 +38,7 @@ from finevla_pipeline.sources.mcap_read import (
     list_bags,
     ros_type,
 )
-from finevla_pipeline.sources.writer import Episode, Layout, Rejected, write_dataset, \
-    zoh_next_state
+from finevla_pipeline.sources.writer import Episode, Layout, Rejected, write_dataset, zoh_next_state
 from finevla_pipeline.storage import content_hash, file_hash
 
 POSE_TYPES = ("geometry_msgs/PoseStamped", "geometry_msgs/Pose", "geometry_msgs/TransformStamped")
@@ -401,7 +400,7 @@ def _layout(spec: McapSpec) -> Any:
     from finevla_pipeline.sources.writer import image_size
 
     def layout_of(ep: Episode) -> Layout:
-        fps = int(round(spec.fps))
+        fps = round(spec.fps)
         cams = {c: image_size(v[0]) for c, v in ep.images.items()}
         return Layout(fps=fps, state_dim=ep.state.shape[1], action_dim=ep.action.shape[1],
                       cameras=cams, robot_type="ros2", state_names=ep.state_names,

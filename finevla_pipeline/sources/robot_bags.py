@@ -117,7 +117,7 @@ def _joint_msgs(bag: _Bag, spec: BagSpec, t0: int, ep: int) -> None:
             break
         if "gap" in spec.faults and 0.4 * spec.seconds < t[k] < 0.4 * spec.seconds + 0.6:
             continue
-        ns = t0 + int(round(t[k] * 1e9))
+        ns = t0 + round(t[k] * 1e9)
         stamp = ns  # the sensor's clock (header); ns is the recorder's receive time
         if "non_monotonic" in spec.faults and k == n // 2:
             stamp -= 300_000_000
@@ -140,7 +140,7 @@ def _camera_msgs(bag: _Bag, spec: BagSpec, t0: int) -> None:
     ts = bag.ts
     n = int(spec.seconds * spec.camera_hz) + 1
     for k in range(n):
-        ns = t0 + int(round(k / spec.camera_hz * 1e9))
+        ns = t0 + round(k / spec.camera_hz * 1e9)
         size = spec.image_size
         if "image_resize" in spec.faults and k > n // 2:
             size = (size[0] // 2, size[1] // 2)

@@ -118,13 +118,13 @@ def _unique(name: str, used: set[str]) -> str:
 def suggest_from_width(state_dim: int, action_dim: int) -> tuple[dict, list[str]]:
     preset = PRESET_BY_WIDTH.get(state_dim) if state_dim == action_dim else None
     if preset:
-        return {"preset": preset}, [f"names are null; {state_dim} dims matches the {preset} "
-                                    "preset (check the order in the dataset's docs)"]
+        return {"preset": preset}, [(f"names are null; {state_dim} dims matches the {preset} "
+                                     "preset (check the order in the dataset's docs)")]
     sl: dict = {"name": "arm", "arm": "main", "kind": "joint",
                 "state": {"start": 0, "stop": state_dim, "tag": "abs_joint"}}
     if action_dim == state_dim:
         sl["action"] = {"start": 0, "stop": action_dim, "tag": "abs_joint"}
-    notes = [f"names are null: one joint slice of all {state_dim} state dims is a placeholder; "
-             "split it per arm, gripper, head, torso and base (docs/canonicalization.md, "
-             "'Heads, torsos and mobile bases')"]
+    notes = [(f"names are null: one joint slice of all {state_dim} state dims is a placeholder; "
+              "split it per arm, gripper, head, torso and base (docs/canonicalization.md, "
+              "'Heads, torsos and mobile bases')")]
     return {"description": "placeholder: split per body part", "slices": [sl]}, notes

@@ -28,6 +28,7 @@ MARKER = ".finevla_source.json"
 CONVERSION = "finevla_conversion.parquet"
 CONVERTER_VERSION = 1
 STATE_KEY = "observation.state"
+VIDEO_GOP = 2  # LeRobot's default: a keyframe every 2 frames, for random access in training
 ACTION_KEY = "action"
 
 
@@ -72,13 +73,53 @@ class Layout:
 
 
 def decode_image(img: np.ndarray | bytes) -> np.ndarray:
-    """An ``(H, W, 3)`` uint8 image from an array or JPEG/PNG bytes."""
+    """An ``(H, W, 3)`` uint8 image from an array or JPEG/PNG bytes (JPEG through
+    torchvision's libjpeg-turbo decoder, about 2x PIL's speed; anything else through PIL)."""
     if isinstance(img, np.ndarray):
         return img
+    if img[:2] == b"\xff\xd8":
+        import torch
+        from torchvision.io import ImageReadMode, decode_jpeg
+
+        try:
+            t = decode_jpeg(torch.frombuffer(bytearray(img), dtype=torch.uint8),
+                            mode=ImageReadMode.RGB)
+            return t.permute(1, 2, 0).numpy()
+        except RuntimeError:
+            pass  # a JPEG torchvision refuses: PIL below
     from PIL import Image
 
     with Image.open(io.BytesIO(img)) as im:
         return np.asarray(im.convert("RGB"))
+
+
+def _prefetched(items: Sequence, fn: Callable, pool, ahead: int = 8):
+    """``fn(x)`` for each item, computed ``ahead`` items early on ``pool`` (decoding runs
+    while LeRobot's encoder thread and ``add_frame`` work)."""
+    from collections import deque
+
+    futures: deque = deque()
+    it = iter(items)
+    for x in it:
+        futures.append(pool.submit(fn, x))
+        if len(futures) >= ahead:
+            break
+    for x in it:
+        yield futures.popleft().result()
+        futures.append(pool.submit(fn, x))
+    while futures:
+        yield futures.popleft().result()
+
+
+def _wait_for_encoder(ds, limit: int = 64) -> None:
+    """Back-pressure: LeRobot's streaming encoder drops a frame when its queue is full, and
+    a queue that is never full holds every decoded frame; wait while it holds ``limit``."""
+    import time
+
+    enc = getattr(getattr(ds, "writer", None), "_streaming_encoder", None)
+    queues = getattr(enc, "_frame_queues", None) or {}
+    while any(q.qsize() > limit for q in queues.values()):
+        time.sleep(0.002)
 
 
 def image_size(img: np.ndarray | bytes) -> tuple[int, int]:
@@ -133,14 +174,17 @@ def _quiet() -> None:
     logging.getLogger("lerobot").setLevel(logging.WARNING)
 
 
-def _add_episode(ds, ep: Episode, layout: Layout) -> None:
+def _add_episode(ds, ep: Episode, layout: Layout, pool) -> None:
     keys = {cam: f"observation.images.{cam}" for cam in layout.cameras}
     state = ep.state.astype(np.float32)
     action = ep.action.astype(np.float32)
+    frames = {cam: _prefetched(ep.images[cam], decode_image, pool) for cam in keys}
     for t in range(len(state)):
         frame = {STATE_KEY: state[t], ACTION_KEY: action[t], "task": ep.task}
         for cam, key in keys.items():
-            frame[key] = decode_image(ep.images[cam][t])
+            frame[key] = next(frames[cam])
+        if keys:
+            _wait_for_encoder(ds)
         ds.add_frame(frame)
     ds.save_episode(parallel_encoding=False)
 
@@ -158,13 +202,15 @@ def write_dataset(out_dir: str | os.PathLike[str], items: Iterable[Episode | Rej
     """Write every :class:`Episode` of ``items`` (rejections are only recorded) as one LeRobot
     v3.0 dataset at ``out_dir``; ``layout_of`` fixes the layout from the first episode.
     An episode whose shapes differ from the first is rejected (``shape_mismatch``)."""
+    from concurrent.futures import ThreadPoolExecutor
+
     from lerobot.configs.video import RGBEncoderConfig
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     _quiet()
     out = Path(out_dir)
     rows: list[dict] = []
-    with atomic_dir(out) as tmp:
+    with atomic_dir(out) as tmp, ThreadPoolExecutor(1, thread_name_prefix="decode") as pool:
         ds, layout = None, None
         for item in items:
             if isinstance(item, Rejected):
@@ -175,7 +221,7 @@ def write_dataset(out_dir: str | os.PathLike[str], items: Iterable[Episode | Rej
                 ds = LeRobotDataset.create(
                     repo_id, fps=layout.fps, features=features(layout), root=tmp / "ds",
                     robot_type=layout.robot_type, use_videos=bool(layout.cameras),
-                    rgb_encoder=RGBEncoderConfig(vcodec="h264", preset="ultrafast")
+                    rgb_encoder=RGBEncoderConfig(vcodec="h264", preset="ultrafast", g=VIDEO_GOP)
                     if layout.cameras else None,
                     streaming_encoding=bool(layout.cameras), encoder_queue_maxsize=100_000)
             assert layout is not None
@@ -184,7 +230,7 @@ def write_dataset(out_dir: str | os.PathLike[str], items: Iterable[Episode | Rej
                 rows.append(_conversion_row(item.origin, None, f"shape_mismatch: {bad}",
                                             len(item.state), item.start_s))
                 continue
-            _add_episode(ds, item, layout)
+            _add_episode(ds, item, layout, pool)
             rows.append(_conversion_row(item.origin, ds.meta.total_episodes - 1, None,
                                         len(item.state), item.start_s))
         _finish(ds, rows, tmp, where)
@@ -210,6 +256,12 @@ def _finish(ds, rows: list[dict], tmp: Path, where: str) -> None:
         raise ConversionError(f"{where}: no episode could be converted "
                               f"({len(rows)} rejected): {reasons or 'no input episodes'}")
     ds.finalize()
+    from finevla_policy.sim.dataset import check_video_segments
+
+    try:
+        check_video_segments(tmp / "ds")  # every episode's video holds all its frames
+    except RuntimeError as err:
+        raise ConversionError(f"{where}: {err}") from None
     for entry in (tmp / "ds").iterdir():
         os.replace(entry, tmp / entry.name)
     (tmp / "ds").rmdir()

@@ -13,8 +13,12 @@ import pytest
 
 from finevla_pipeline.canonical.canonicalize import canonicalize_episode
 from finevla_pipeline.config import Hdf5Spec, load_preset
-from finevla_pipeline.sources.h5_layouts import record_maniskill, write_aloha, write_libero, \
-    write_robomimic
+from finevla_pipeline.sources.h5_layouts import (
+    record_maniskill,
+    write_aloha,
+    write_libero,
+    write_robomimic,
+)
 from finevla_pipeline.sources.hdf5 import Hdf5SourceError, prepare_hdf5
 from finevla_pipeline.sources.lerobot import build_index, open_dataset
 from finevla_pipeline.sources.writer import ConversionError, read_conversion

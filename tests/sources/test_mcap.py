@@ -17,8 +17,14 @@ import yaml
 from finevla_pipeline.config import McapSpec
 from finevla_pipeline.sources.mcap import prepare_mcap
 from finevla_pipeline.sources.mcap_read import McapSourceError, bag_info, iter_decoded
-from finevla_pipeline.sources.robot_bags import ARM_JOINTS, BagSpec, joint_motion, \
-    motion_scale, topic_map, write_bag
+from finevla_pipeline.sources.robot_bags import (
+    ARM_JOINTS,
+    BagSpec,
+    joint_motion,
+    motion_scale,
+    topic_map,
+    write_bag,
+)
 from finevla_pipeline.sources.writer import ConversionError, read_conversion
 
 REAL = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "real" / "ros2_mcap"
@@ -220,9 +226,9 @@ def _rewrite(src: Path, dst: Path, encoding: str | None = None, summary: bool = 
 
     with open(src, "rb") as f, open(dst, "wb") as out:
         reader = make_reader(f)
-        kw = {} if summary else dict(index_types=IndexType.NONE, repeat_channels=False,
-                                     repeat_schemas=False, use_statistics=False,
-                                     use_summary_offsets=False)
+        kw = {} if summary else {"index_types": IndexType.NONE, "repeat_channels": False,
+                                 "repeat_schemas": False, "use_statistics": False,
+                                 "use_summary_offsets": False}
         w = Writer(out, **kw)
         w.start(profile="ros2", library="test")
         ids: dict[int, int] = {}
