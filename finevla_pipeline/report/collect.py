@@ -119,7 +119,8 @@ def eval_data(root: Path) -> list[dict[str, Any]]:
         d = base / key
         if not d.is_dir():
             continue
-        for head_dir in sorted(p for p in d.iterdir() if (p / "summary.json").is_file()):
+        for head_dir in sorted(p for p in d.iterdir()
+                               if not p.name.startswith(".") and (p / "summary.json").is_file()):
             s = json.loads((head_dir / "summary.json").read_text())
             out.append({"ratio": key, "head": head_dir.name, "dir": str(head_dir),
                         "summary": s})

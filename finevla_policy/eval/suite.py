@@ -16,7 +16,7 @@ import polars as pl
 from finevla_policy.eval.protocol import EnvAdapter, EvalConfig, Policy, TrialSpec
 from finevla_policy.eval.runner import plan_trials, run_trials
 from finevla_policy.eval.stats import FACTORS, summarize
-from finevla_policy.storage import write_bytes, write_json, write_parquet
+from finevla_policy.storage import atomic_dir, write_bytes, write_json, write_parquet
 
 
 def _video_specs(specs: list[TrialSpec], n: int) -> list[TrialSpec]:
@@ -68,13 +68,20 @@ def evaluate_checkpoint(factory: Callable[[], Policy], adapter: EnvAdapter,
                         tasks: Sequence[str], episodes: int, cfg: EvalConfig,
                         out_dir: str | Path, *, seed: int = 0, workers: int = 1,
                         videos: int = 2, progress: bool = True) -> dict:
-    """Run the plan, write the folder, return the summary (with ``media`` paths)."""
-    out = Path(out_dir)
+    """Run the plan, write the folder (swapped in whole at the end: an interrupted run
+    leaves the previous evaluation intact), return the summary (with ``media`` names)."""
     specs = plan_trials(tasks, episodes, seed, cfg)
     trials = run_trials(factory, adapter, specs, cfg, workers=workers, progress=progress)
+    with atomic_dir(out_dir) as out:
+        return _write_folder(factory, adapter, specs, trials, cfg, out, seed, episodes,
+                             list(tasks), videos)
+
+
+def _write_folder(factory, adapter, specs, trials: pl.DataFrame, cfg: EvalConfig, out: Path,
+                  seed: int, episodes: int, tasks: list[str], videos: int) -> dict:
     write_parquet(trials, out / "trials.parquet")
     summary = summarize(trials, seed)
-    summary.update({"trials": trials.height, "episodes": episodes, "tasks": list(tasks),
+    summary.update({"trials": trials.height, "episodes": episodes, "tasks": tasks,
                     "eval_config": {"exec_steps": cfg.exec_steps, "max_steps": cfg.max_steps,
                                     "settle_steps": cfg.settle_steps,
                                     "guidance": list(cfg.guidance), "modes": list(cfg.modes)},
