@@ -61,6 +61,17 @@ class Series:
     names: list[str] | None = None
     pose: bool = False  # values are [x y z qx qy qz qw]
 
+    log_times: list[int] = field(default_factory=list)
+
+    def by_log_time(self) -> None:
+        """Put the messages in recording order (stable), whatever order the file holds them
+        in; the stamps' own order is then checked per episode."""
+        order = np.argsort(np.asarray(self.log_times, np.int64), kind="stable")
+        if np.any(np.diff(order) != 1):
+            self.stamps = [self.stamps[i] for i in order]
+            self.values = [self.values[i] for i in order]
+            self.log_times = [self.log_times[i] for i in order]
+
     def arrays(self) -> tuple[np.ndarray, list[Any]]:
         return np.asarray(self.stamps, dtype=np.int64), self.values
 
@@ -205,6 +216,9 @@ def read_series(bag: Path, spec: McapSpec) -> tuple[dict[str, Series], dict]:
                 value, stamped = str(getattr(msg, "data", "")), msg
             s.stamps.append(_stamp(stamped, message.log_time, spec.stamp))
             s.values.append(value)
+            s.log_times.append(message.log_time)
+    for s in series.values():
+        s.by_log_time()
     return series, meta
 
 
