@@ -35,6 +35,7 @@ class BagSpec:
     pause_s: float = 2.0  # silence between episodes of one bag
     seed: int = 0
     faults: tuple[str, ...] = ()  # non_monotonic, gap, stops_early, image_resize
+    tf: bool = False  # also publish the EEF pose on /tf (panda_link0 -> panda_hand)
     metadata: dict[str, str] = field(default_factory=dict)
 
 
@@ -134,6 +135,24 @@ def _joint_msgs(bag: _Bag, spec: BagSpec, t0: int, ep: int) -> None:
                                      w=0.0))
         bag.put("/eef_pose", "geometry_msgs/msg/PoseStamped",
                 PoseStamped(header=_header(ts, ns), pose=pose), ns)
+        if spec.tf:
+            _tf_msg(bag, ns, pose)
+
+
+def _tf_msg(bag: _Bag, ns: int, pose) -> None:
+    """/tf with two transforms: a fixed world -> panda_link0 and panda_link0 -> panda_hand."""
+    ts = bag.ts
+    T = ts.types
+    Vec, Quat = T["geometry_msgs/msg/Vector3"], T["geometry_msgs/msg/Quaternion"]
+    Tr, TrS = T["geometry_msgs/msg/Transform"], T["geometry_msgs/msg/TransformStamped"]
+    base = TrS(header=_header(ts, ns, "world"), child_frame_id="panda_link0",
+               transform=Tr(translation=Vec(x=0.0, y=0.0, z=0.8),
+                            rotation=Quat(x=0.0, y=0.0, z=0.0, w=1.0)))
+    p, o = pose.position, pose.orientation
+    hand = TrS(header=_header(ts, ns, "panda_link0"), child_frame_id="panda_hand",
+               transform=Tr(translation=Vec(x=p.x, y=p.y, z=p.z),
+                            rotation=Quat(x=o.x, y=o.y, z=o.z, w=o.w)))
+    bag.put("/tf", "tf2_msgs/msg/TFMessage", T["tf2_msgs/msg/TFMessage"](transforms=[base, hand]), ns)
 
 
 def _camera_msgs(bag: _Bag, spec: BagSpec, t0: int) -> None:

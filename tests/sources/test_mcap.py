@@ -193,6 +193,21 @@ def test_raw_images_and_the_next_state_action(tmp_path):
     assert info["features"]["observation.images.cam"]["shape"] == [96, 128, 3]
 
 
+def test_a_tf_frame_pair_gives_the_same_pose_as_the_pose_topic(tmp_path):
+    from finevla_pipeline.sources.lerobot import open_dataset
+
+    write_bag(tmp_path / "bags" / "tf", BagSpec(seconds=1.0, camera=False, tf=True))
+    spec = _spec(cameras={}, state=[{"topic": "/eef_pose"},
+                                    {"topic": "/tf", "parent": "panda_link0", "frame": "panda_hand"}])
+    out = _convert(tmp_path, tmp_path / "bags", spec)
+    state = open_dataset(out).vectors(0)["observation.state"]
+    assert state.shape == (31, 14)
+    np.testing.assert_allclose(state[:, 7:], state[:, :7], atol=1e-6)
+    names = json.loads((out / "meta" / "info.json").read_text())["features"][
+        "observation.state"]["names"]
+    assert names[:3] == ["eef_pose.x", "eef_pose.y", "eef_pose.z"] and names[7] == "tf.x"
+
+
 # -- bad input ------------------------------------------------------------------------------
 
 
