@@ -90,7 +90,7 @@ def main(argv: list[str]) -> int:
                        "or finevla.yaml)")
     args = ap.parse_args(argv)
     try:
-        cfg = load_config(args.config, strict=args.cmd != "check")
+        cfg = load_config(args.config, strict=args.cmd == "show")
     except ConfigError as err:
         print(f"config error:\n{err}")
         return 1

@@ -124,7 +124,9 @@ def test_v21_non_contiguous_indices_name_file(tmp_path: Path) -> None:
     rows = [json.loads(x) for x in fixed.splitlines()]
     rows[2]["episode_index"] = 5
     eps.write_text("".join(json.dumps(r) + "\n" for r in rows))
-    with pytest.raises(SourceError, match=r"episodes\.jsonl.*contiguous.*missing \[2, 3, 4\]"):
+    # 3 episodes must be 0..2: index 2 is missing (not 2, 3, 4: 5 is past the end)
+    with pytest.raises(SourceError,
+                       match=r"episodes\.jsonl.*contiguous 0\.\.2.*missing \[2\], repeated \[\]"):
         prepare_lerobot(src, tmp_path / "out", "test/g1")
     eps.write_text(fixed)
     assert validate_v21(src)["codebase_version"] == "v2.1"
