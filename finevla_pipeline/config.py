@@ -530,29 +530,6 @@ def _split_bad_sources(raw: dict[str, Any], p: Path) -> tuple[list[Any], dict[st
     return good, bad
 
 
-def _split_bad_sources(raw: dict[str, Any], p: Path) -> tuple[list[Any], dict[str, str]]:
-    """Validate each source on its own: (the good raw sources, name -> error of the bad)."""
-    good, bad = [], {}
-    for src in raw.get("sources") or []:
-        name = src.get("name") if isinstance(src, dict) else None
-        try:
-            one = Config.model_validate({**raw, "sources": [src], "config_path": str(p.resolve())})
-            one.field_map(one.sources[0])
-        except ValidationError as err:
-            msg = _format_error(err, str(p), {**raw, "sources": [src]})
-            if not isinstance(name, str) or "source " not in msg:
-                raise ConfigError(msg) from None  # not one source's problem: all fail
-            bad[name] = msg
-            continue
-        except ConfigError as err:
-            if not isinstance(name, str):
-                raise
-            bad[name] = str(err)
-            continue
-        good.append(src)
-    return good, bad
-
-
 def load_config(path: str | os.PathLike[str] | None = None, *, strict: bool = False) -> Config:
     """Load and validate the config; every preset named by a source is resolved now.
 
