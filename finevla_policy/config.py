@@ -27,6 +27,7 @@ class PolicyConfig:
     chunk_len: int = 16
     exec_horizon: int = 8
     max_text_tokens: int = 128
+    text_slots: int = 8  # instruction tokens in the trunk (resampled); 0 = every token
     lang_dropout: float = 0.1
     head_options: dict[str, Any] = field(default_factory=dict)
     # filled from the training data
@@ -44,6 +45,8 @@ class PolicyConfig:
         if self.d_model % self.n_heads:
             raise ValueError(f"d_model ({self.d_model}) is not a multiple of n_heads "
                              f"({self.n_heads})")
+        if self.text_slots < 0:
+            raise ValueError(f"text_slots ({self.text_slots}) must be >= 0")
         if not 0.0 <= self.lang_dropout < 1.0:
             raise ValueError(f"lang_dropout ({self.lang_dropout}) must be in [0, 1)")
         from finevla_policy.heads import head_names
@@ -104,7 +107,7 @@ def _known(cls, d: dict[str, Any], what: str) -> dict[str, Any]:
 PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     "smoke": {
         "policy": {"d_model": 32, "n_layers": 1, "n_heads": 2, "chunk_len": 4,
-                   "exec_horizon": 2, "max_text_tokens": 32},
+                   "exec_horizon": 2, "max_text_tokens": 32, "text_slots": 4},
         "train": {"steps": 30, "batch_size": 16, "warmup_steps": 3, "val_every": 10,
                   "val_batches": 1, "checkpoint_every": 30},
     },
@@ -115,7 +118,8 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     },
     "paper": {
         "policy": {"d_model": 512, "n_layers": 8, "n_heads": 8, "chunk_len": 50,
-                   "exec_horizon": 25, "max_text_tokens": 192, "dropout": 0.1},
+                   "exec_horizon": 25, "max_text_tokens": 192, "text_slots": 16,
+                   "dropout": 0.1},
         "train": {"steps": 60000, "batch_size": 128, "lr": 1e-4, "warmup_steps": 1000,
                   "val_every": 1000, "checkpoint_every": 5000, "device": "cuda"},
     },

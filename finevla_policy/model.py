@@ -76,12 +76,39 @@ class ObservationEncoder(nn.Module):
         return torch.stack(toks, dim=1)
 
 
+class TextResampler(nn.Module):
+    """``slots`` learned queries attend over the frozen token states (multi-head, keys and
+    values = the LayerNormed 384-d states, no projection of the L tokens), then one Linear
+    to d_model: the trunk sees ``slots`` instruction tokens instead of up to 128, which
+    keeps its sequence short for ~100-word FG instructions."""
+
+    def __init__(self, text_dim: int, d: int, slots: int, head_dim: int = 64) -> None:
+        super().__init__()
+        if text_dim % head_dim:
+            raise ValueError(f"text_dim ({text_dim}) is not a multiple of {head_dim}")
+        self.heads, self.head_dim = text_dim // head_dim, head_dim
+        self.query = nn.Parameter(torch.randn(slots, self.heads, head_dim) * 0.02)
+        self.norm = nn.LayerNorm(text_dim)
+        self.out = nn.Linear(text_dim, d)
+
+    def forward(self, text: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        b, n, _ = text.shape
+        kv = self.norm(text).view(b, n, self.heads, self.head_dim)
+        scores = torch.einsum("shd,blhd->bhsl", self.query, kv) / self.head_dim**0.5
+        scores = scores.masked_fill(~mask[:, None, None, :], -1e4)
+        out = torch.einsum("bhsl,blhd->bshd", scores.softmax(-1), kv)
+        return self.out(out.reshape(b, out.shape[1], -1))
+
+
 class SteerableModel(nn.Module):
     def __init__(self, cfg: PolicyConfig) -> None:
         super().__init__()
         self.cfg = cfg
         d = cfg.d_model
-        self.text_proj = nn.Linear(cfg.text_dim, d)
+        if cfg.text_slots:
+            self.resampler = TextResampler(cfg.text_dim, d, cfg.text_slots)
+        else:
+            self.text_proj = nn.Linear(cfg.text_dim, d)
         self.null_token = nn.Parameter(torch.randn(d) * 0.02)
         self.null_pooled = nn.Parameter(torch.zeros(cfg.text_dim))
         self.obs = ObservationEncoder(cfg)
@@ -102,12 +129,16 @@ class SteerableModel(nn.Module):
         if drop is not None and bool(drop.any()):
             text, mask, pooled = self._apply_null(text, mask, pooled, drop)
         b = batch.state.shape[0]
-        t = self.text_proj(text)
         null_at = ~mask.any(dim=1)  # rows that are the null instruction
-        first = torch.zeros_like(mask)
+        if self.cfg.text_slots:
+            t = self.resampler(text, mask)
+            tmask = torch.ones(t.shape[:2], dtype=torch.bool, device=t.device)
+        else:
+            t, tmask = self.text_proj(text), mask
+        first = torch.zeros_like(tmask)
         first[:, 0] = null_at
         t = torch.where(first[..., None], self.null_token.expand_as(t), t)
-        mask = mask | first
+        mask = torch.where(null_at[:, None], first, tmask)
         pooled = torch.where(null_at[:, None], self.null_pooled.expand_as(pooled), pooled)
         obs = self.obs(batch.state, pooled) + self.obs_pos[None]
         q = self.queries[None].expand(b, -1, -1)
