@@ -35,7 +35,8 @@ def _last_error(lines: list[str]) -> str:
     """The one useful line of a failed run: the last exception message in the log."""
     for ln in reversed(lines):
         s = ln.strip()
-        if re.match(r"^[\w.]*(Error|Exception|Failure)\b.*:", s) and "dagster._core" not in s:
+        if re.match(r"^[A-Za-z_][\w.]*(Error|Exception|Warning)\b.*:", s) \
+                and not s.startswith(("dagster.", "dagster_")):
             return s
     return next((ln.strip() for ln in reversed(lines) if ln.strip()), "no output")
 
