@@ -1,6 +1,19 @@
-"""Ingest + canonicalization speed and peak memory.
+"""Ingest + canonicalization speed and peak memory; G1 ingest side by side with LeRobot's converter.
 
     .venv/bin/python benchmarks/bench_ingest.py [--episodes 500] [--length 100] [--g1 PATH]
+                                                [--repeats 3] [--only-vs-converter]
+                                                [--baseline DIR]
+
+Side by side (issue 13, target ours <= 1.5x the converter): each repeat runs, in fresh
+processes and in alternating order, (a) LeRobot's own converter
+``python -m lerobot.scripts.convert_dataset_v21_to_v30 --root <copy> --push-to-hub=false`` on a
+fresh copy of the G1 source (the copy is not timed) and (b) our whole ingest of the same
+source, ``prepare_lerobot`` (hash, checks, copy, conversion) + ``build_index``, into an empty
+output directory. Both timings include the interpreter's start and imports, as a user (or a
+Dagster step) pays them. The ratio is per repeat (measured back to back on the same,
+possibly loaded, machine); the median is the headline. ``--baseline DIR`` adds a third
+contender in the same repeats: our ingest as it was in an older checkout (``DIR`` holds its
+``finevla_pipeline``, e.g. ``git archive <commit> finevla_pipeline | tar -x -C DIR``).
 
 Datasets: the real G1 recordings (LeRobot v2.1, 12 episodes, AV1 video; ingest includes
 the v2.1 -> v3.0 conversion) and a generated v3.0 dataset (no video, ``--episodes`` x
@@ -15,6 +28,9 @@ from __future__ import annotations
 import argparse
 import os
 import resource
+import shutil
+import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -61,16 +77,83 @@ def bench(name: str, src: Path, out: Path, field_map, th: Thresholds) -> list[tu
     return rows
 
 
+OURS = """
+import sys
+from finevla_pipeline.sources.lerobot import build_index, prepare_lerobot
+p = prepare_lerobot(sys.argv[1], sys.argv[2], "bench/g1")
+print(build_index(p.dataset_dir, "g1").height)
+"""
+
+
+def _timed_run(cmd: list[str], code: Path = REPO) -> float:
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "PYTHONPATH": str(code)}
+    t0 = time.perf_counter()
+    res = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=REPO, check=False)
+    dt = time.perf_counter() - t0
+    if res.returncode != 0:
+        raise SystemExit(f"{cmd[:3]} failed (exit {res.returncode}):\n{res.stderr[-3000:]}")
+    return dt
+
+
+def converter_seconds(g1: Path, tmp: Path, r: int) -> float:
+    work = tmp / f"conv{r}" / "g1"
+    shutil.copytree(g1, work)  # not timed: the converter works on (and moves) a copy
+    dt = _timed_run([sys.executable, "-m", "lerobot.scripts.convert_dataset_v21_to_v30",
+                     "--repo-id=bench/g1", f"--root={work}", "--push-to-hub=false"])
+    shutil.rmtree(work.parent)
+    return dt
+
+
+def ours_seconds(g1: Path, tmp: Path, r: int, code: Path = REPO) -> float:
+    out = tmp / f"ours{r}" / "dataset"
+    dt = _timed_run([sys.executable, "-c", OURS, str(g1), str(out)], code)
+    shutil.rmtree(out.parent)
+    return dt
+
+
+def versus_converter(g1: Path, tmp: Path, repeats: int, baseline: Path | None) -> None:
+    names = ["converter", "ours"] + (["baseline"] if baseline else [])
+    runs = {"converter": converter_seconds, "ours": ours_seconds,
+            "baseline": lambda g, t, r: ours_seconds(g, t, r, baseline)}
+    rows = []
+    for r in range(repeats):
+        order = names[r % len(names):] + names[:r % len(names)]  # rotate who goes first
+        t = {name: runs[name](g1, tmp, r) for name in order}
+        rows.append((r, order[0], t))
+        print(f"# repeat {r}: " + ", ".join(f"{n} {t[n]:.2f} s" for n in names), flush=True)
+    head = ["repeat", "first"] + [f"{n} s" for n in names] + [f"{n} / converter"
+                                                               for n in names[1:]]
+    print("\n| " + " | ".join(head) + " |\n|" + "---|" * len(head))
+    for r, first, t in rows:
+        cells = [str(r), first] + [f"{t[n]:.2f}" for n in names] + [
+            f"{t[n] / t['converter']:.2f}" for n in names[1:]]
+        print("| " + " | ".join(cells) + " |")
+    for n in names[1:]:
+        ratios = [t[n] / t["converter"] for _, _, t in rows]
+        print(f"median {n} / converter: {statistics.median(ratios):.2f} (min {min(ratios):.2f},"
+              f" max {max(ratios):.2f}; target for ours <= 1.5)")
+    print()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=500)
     ap.add_argument("--length", type=int, default=100)
     ap.add_argument("--g1", type=Path,
                     default=REPO.parent / "shared" / "data" / "real" / "g1_pick_bottle_v21")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--only-vs-converter", action="store_true",
+                    help="only the side-by-side G1 runs (no in-process stages)")
+    ap.add_argument("--baseline", type=Path, default=None,
+                    help="an older checkout's root (holding finevla_pipeline) to time too")
     args = ap.parse_args()
     rows = []
     with tempfile.TemporaryDirectory(prefix="bench_ingest_") as tmp:
         tmp = Path(tmp)
+        if (args.g1 / "meta" / "info.json").is_file() and args.repeats > 0:
+            versus_converter(args.g1, tmp, args.repeats, args.baseline)
+        if args.only_vs_converter:
+            return
         if (args.g1 / "meta" / "info.json").is_file():
             rows += bench("g1", args.g1, tmp / "g1" / "dataset", load_preset("g1_inspire_26"),
                           Thresholds())

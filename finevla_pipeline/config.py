@@ -251,6 +251,10 @@ class SourceConfig(_Strict):
     hdf5: Hdf5Spec | None = None  # format: hdf5
     vlm: VLMSpec | None = None
     main_camera: str | None = None  # video key that decides step boundaries
+    # check: gate every camera's video (SPEC §2); none: ignore the dataset's videos (a
+    # dataset shipped without them): no video gate, video_status "skipped", no frames for
+    # VLM drafts, contact sheets or the review page (docs/ingest.md, "Sources without video")
+    video: Literal["check", "none"] = "check"
     propagate_max_distance: float | None = None  # None: use the cluster's own radius
 
     @model_validator(mode="after")

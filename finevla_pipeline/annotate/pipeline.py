@@ -112,7 +112,10 @@ def make_context(cfg: Config, src: SourceConfig, root: DataRoot, mode: str | Non
     """The drafting context and its episode concurrency; ``mode`` overrides the config."""
     fm = cfg.field_map(src)
     spec = cfg.vlm_for(src)
-    mode = mode or (spec.mode if spec else "kinematic")
+    if src.video == "none" and mode not in (None, "kinematic"):
+        raise ValueError(f"source {src.name!r}: mode {mode!r} needs video frames, but the "
+                         "source's config says video: none; use mode 'kinematic'")
+    mode = "kinematic" if src.video == "none" else mode or (spec.mode if spec else "kinematic")
     if mode == "kinematic":
         return DraftContext(fm), 1
     if spec is None:

@@ -30,6 +30,14 @@ from finevla_pipeline.storage import atomic_dir, write_parquet
 CHECK_NAMES = ("unit_quaternions", "all_finite", "episodes_complete", "frames_ordered")
 
 
+def video_gate(setting: str) -> str:
+    """The video gate's state for the step metadata (the source's ``video:`` setting)."""
+    if setting == "none":
+        return ("skipped: the source's config says video: none (no video gate; no frames "
+                "for VLM drafts, contact sheets or the review page)")
+    return "checked"
+
+
 @dg.asset(partitions_def=source_partitions, group_name="ingest", kinds={"lerobot", "parquet"},
           description="Source as a LeRobot v3.0 dataset + raw/<source>/index.parquet.")
 def raw_episodes(context: dg.AssetExecutionContext, finevla: FineVLAResource
@@ -41,7 +49,7 @@ def raw_episodes(context: dg.AssetExecutionContext, finevla: FineVLAResource
     src = cfg.source(context.partition_key)
     with timed() as t:
         dataset_dir = prepare_source(cfg, src, root)
-        index = build_index(dataset_dir, src.name)
+        index = build_index(dataset_dir, src.name, video=src.video)
         path = write_parquet(index, root.raw_index(src.name))
     context.log.info(f"{src.name}: {index.height} episodes from {dataset_dir}")
     return dg.MaterializeResult(metadata={
@@ -49,6 +57,7 @@ def raw_episodes(context: dg.AssetExecutionContext, finevla: FineVLAResource
         "frames": int(index["length"].sum()) if index.height else 0,
         "tasks": index["task"].n_unique() if index.height else 0,
         "video_status": counts_by(index, "video_status"),
+        "video_gate": video_gate(src.video),
         "dataset_dir": dg.MetadataValue.path(str(dataset_dir)),
         "index": dg.MetadataValue.path(str(path)),
         "seconds": t["seconds"],
@@ -114,7 +123,7 @@ def canonical_episodes(context: dg.AssetExecutionContext, finevla: FineVLAResour
     with timed() as t:
         dataset_dir = index["dataset_dir"][0] if index.height else str(root.raw_dataset_dir(src.name))
         frames, episodes = canonicalize_source(dataset_dir, index, field_map, src.thresholds,
-                                               src.name)
+                                               src.name, video=src.video)
         refuse_to_write(src.name, episodes, [])  # all rejected: fail before the DTW gate
         # SPEC §2, second half: action targets vs next states (DTW), then keep kept frames only
         episodes, gate = consistency_gate(frames, episodes, field_map, src.thresholds, cfg.dtw,
@@ -136,6 +145,7 @@ def canonical_episodes(context: dg.AssetExecutionContext, finevla: FineVLAResour
             "frames": frames.height,
             "rejected_by_reason": counts_by(episodes.filter(~pl.col("kept")), "reason_code"),
             "video_status": counts_by(episodes, "video_status"),
+            "video_gate": video_gate(src.video),
             "consistency_threshold": gate.get("threshold"),
             "consistency_threshold_source": str(gate.get("threshold_source")),
             "consistency_rejected": int(gate.get("rejected") or 0),

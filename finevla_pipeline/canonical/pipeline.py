@@ -34,7 +34,7 @@ from finevla_pipeline.canonical.quality import (
 )
 from finevla_pipeline.canonical.rows import rows_problem
 from finevla_pipeline.config import FieldMap, Thresholds
-from finevla_pipeline.sources.lerobot import DataFileError, LeRobotV3, SourceError
+from finevla_pipeline.sources.lerobot import VIDEO_SKIPPED, DataFileError, LeRobotV3, SourceError
 
 CANONICAL_WIDTH = {"eef": 7}
 EPISODE_SCHEMA = {
@@ -115,8 +115,11 @@ def _base_row(idx_row: dict) -> dict:
 
 def process_episode(ds: LeRobotV3, idx_row: dict, vectors: dict | DataFileError,
                     field_map: FieldMap, transforms, th: Thresholds, reader: VideoReader,
-                    schema: dict[str, pl.DataType]) -> EpisodeResult:
-    """Canonicalize and gate one episode; never raises for bad episode data."""
+                    schema: dict[str, pl.DataType], video: str = "check") -> EpisodeResult:
+    """Canonicalize and gate one episode; never raises for bad episode data.
+
+    ``video="none"``: no video gate (the episode's length is still checked against
+    ``min_seconds``); ``video_status`` is ``skipped``."""
     row = _base_row(idx_row)
     index, fps, length = row["episode_index"], row["fps"], row["length"]
     canon = None
@@ -132,12 +135,14 @@ def process_episode(ds: LeRobotV3, idx_row: dict, vectors: dict | DataFileError,
             row["mean_sq_jerk"] = mean_sq_jerk(canon.action)
         except CanonicalizationError as err:
             row["reason"] = f"canonicalization: {err}"
-    video: VideoCheck = check_episode_video(reader, _segments(ds, ds.episode(index)), length,
-                                            fps, th)
-    row.update(video_status=video.status, video_frames=video.video_frames,
-               black_fraction=video.black_fraction)
-    if row["reason"] is None and video.reason is not None:
-        row["reason"] = video.reason
+    segments = [] if video == "none" else _segments(ds, ds.episode(index))
+    video_check: VideoCheck = check_episode_video(reader, segments, length, fps, th)
+    if video == "none" and video_check.ok:
+        video_check = VideoCheck(VIDEO_SKIPPED)
+    row.update(video_status=video_check.status, video_frames=video_check.video_frames,
+               black_fraction=video_check.black_fraction)
+    if row["reason"] is None and video_check.reason is not None:
+        row["reason"] = video_check.reason
     row["kept"] = row["reason"] is None
     row["reason_code"] = None if row["kept"] else row["reason"].split(":", 1)[0]
     frames = _frames(canon, index, vectors, fps, schema) if row["kept"] and canon else None
@@ -145,9 +150,10 @@ def process_episode(ds: LeRobotV3, idx_row: dict, vectors: dict | DataFileError,
 
 
 def canonicalize_source(dataset_dir: str | Path, index_df: pl.DataFrame, field_map: FieldMap,
-                        thresholds: Thresholds, source: str, *, progress: bool = True
-                        ) -> tuple[pl.DataFrame, pl.DataFrame]:
-    """``(frames_df, episodes_df)`` of one source (see the module docstring)."""
+                        thresholds: Thresholds, source: str, *, progress: bool = True,
+                        video: str = "check") -> tuple[pl.DataFrame, pl.DataFrame]:
+    """``(frames_df, episodes_df)`` of one source (see the module docstring); ``video`` is
+    the source's ``video:`` setting (``none``: no video gate)."""
     ds = LeRobotV3(dataset_dir)
     transforms = build_transforms(field_map)
     schema = frame_schema(field_map)
@@ -160,7 +166,7 @@ def canonicalize_source(dataset_dir: str | Path, index_df: pl.DataFrame, field_m
             if ep not in idx:
                 continue
             res = process_episode(ds, idx.pop(ep), vectors, field_map, transforms,
-                                  thresholds, reader, schema)
+                                  thresholds, reader, schema, video)
             rows.append(res.row)
             if res.frames is not None:
                 frames.append(res.frames)

@@ -26,8 +26,8 @@ def prepare_source(cfg: Config, src: SourceConfig, root: DataRoot) -> Path:
 
         path = cfg.source_path(src)
         assert path is not None  # the config requires a path for lerobot sources
-        return prepare_lerobot(path, root.raw_dataset_dir(src.name), f"finevla/{src.name}"
-                               ).dataset_dir
+        return prepare_lerobot(path, root.raw_dataset_dir(src.name), f"finevla/{src.name}",
+                               video=src.video).dataset_dir
     if src.format == "maniskill":
         from finevla_policy.sim.dataset import generate_dataset
 

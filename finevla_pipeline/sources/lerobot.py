@@ -1,8 +1,8 @@
 """LeRobot sources: v3.0 datasets are read in place; v2.1 datasets are converted.
 
-A v2.1 dataset is copied into the data root and converted there with LeRobot 0.6.1's own
-converter (``python -m lerobot.scripts.convert_dataset_v21_to_v30``); the source directory is
-never modified. The conversion is cached: a marker file in the converted dataset records
+A v2.1 dataset is hard-linked (or copied) into the data root and converted there with
+LeRobot 0.6.1's own converter (``lerobot.scripts.convert_dataset_v21_to_v30``, called in this
+process); the source directory is never modified. The conversion is cached: a marker file in the converted dataset records
 the source's content hash, and an unchanged source is not converted again.
 
 Reading goes through LeRobot's :class:`LeRobotDatasetMetadata` for the episode table
@@ -19,8 +19,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import subprocess
-import sys
 from collections.abc import Iterator
 from dataclasses import dataclass
 from functools import cached_property
@@ -99,8 +97,9 @@ def check_contiguous(indices: list[int], where: Path) -> None:
                           "lerobot-edit-dataset) and re-run.")
 
 
-def validate_v21(dataset_dir: Path) -> dict:
-    """Check a v2.1 dataset before conversion; returns its info.json."""
+def validate_v21(dataset_dir: Path, videos: bool = True) -> dict:
+    """Check a v2.1 dataset before conversion (``videos=False``: not its videos); returns
+    its info.json."""
     info = read_info(dataset_dir)
     meta = dataset_dir / "meta"
     episodes = _read_jsonl(meta / "episodes.jsonl")
@@ -115,7 +114,8 @@ def validate_v21(dataset_dir: Path) -> dict:
         if field not in info:
             raise SourceError(f"{meta / 'info.json'}: no '{field}' field (not a LeRobot v2.1 "
                               "dataset?)")
-    video_keys = [k for k, f in info["features"].items() if f.get("dtype") == "video"]
+    video_keys = [k for k, f in info["features"].items() if f.get("dtype") == "video"
+                  and videos]
     for e in episodes:
         ep = int(e["episode_index"])
         data = dataset_dir / info["data_path"].format(episode_chunk=ep // chunks, episode_index=ep)
@@ -226,14 +226,30 @@ class Prepared:
 
 
 def _run_converter(work: Path, repo_id: str) -> None:
-    cmd = [sys.executable, "-m", "lerobot.scripts.convert_dataset_v21_to_v30",
-           f"--repo-id={repo_id}", f"--root={work}", "--push-to-hub=false"]
-    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
-    res = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
-    if res.returncode != 0:
-        tail = "\n".join((res.stderr or res.stdout).strip().splitlines()[-15:])
-        raise SourceError(f"{work}: LeRobot's v2.1 -> v3.0 converter failed "
-                          f"(exit {res.returncode}):\n{tail}")
+    """LeRobot's converter (``convert_dataset_v21_to_v30.convert_dataset``, what its CLI
+    calls) in this process: a subprocess would import torch/transformers/datasets a second
+    time, which cost as much as the conversion itself (docs/ingest.md, "Ingest speed")."""
+    import av.logging
+    from lerobot.scripts.convert_dataset_v21_to_v30 import convert_dataset
+
+    level = av.logging.get_level()
+    av.logging.set_level(av.logging.ERROR)  # no FFmpeg "moving the moov atom" per episode
+    try:
+        convert_dataset(repo_id=repo_id, root=work, push_to_hub=False)
+    except Exception as err:
+        raise SourceError(f"{work}: LeRobot's v2.1 -> v3.0 converter failed: "
+                          f"{type(err).__name__}: {err}") from err
+    finally:
+        av.logging.set_level(level)
+
+
+def _link_or_copy(src: str, dst: str) -> None:
+    """Hard-link a source file into the work copy (the converter only reads the v2.1
+    files, then moves the folder aside), copying where links are not possible."""
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copy2(src, dst)
 
 
 def _marker(path: Path) -> dict:
@@ -243,19 +259,45 @@ def _marker(path: Path) -> dict:
         return {}
 
 
-def convert_v21(src_dir: Path, out_dir: Path, repo_id: str) -> Prepared:
-    """Copy ``src_dir`` (v2.1) to ``out_dir`` and convert it there; cached by content hash."""
+def _replace_file(path: Path, text: str) -> None:
+    """Write ``path`` as a new file: the work copy's files are hard links to the source's."""
+    path.unlink(missing_ok=True)
+    path.write_text(text)
+
+
+def drop_videos(work: Path, info: dict) -> dict:
+    """``video: none``: the work copy's info.json (and episodes_stats.jsonl) without video
+    features, so LeRobot's converter writes a v3.0 dataset without cameras."""
+    keys = {k for k, f in info["features"].items() if f.get("dtype") == "video"}
+    info = {**info, "features": {k: f for k, f in info["features"].items() if k not in keys},
+            "video_path": None, "total_videos": 0}
+    _replace_file(work / "meta" / "info.json", json.dumps(info, indent=4))
+    stats = work / "meta" / "episodes_stats.jsonl"
+    if stats.is_file():
+        rows = _read_jsonl(stats)
+        for r in rows:
+            r["stats"] = {k: v for k, v in (r.get("stats") or {}).items() if k not in keys}
+        _replace_file(stats, "".join(json.dumps(r) + "\n" for r in rows))
+    return info
+
+
+def convert_v21(src_dir: Path, out_dir: Path, repo_id: str, video: str = "check") -> Prepared:
+    """Copy ``src_dir`` (v2.1) to ``out_dir`` and convert it there; cached by content hash.
+
+    ``video="none"``: the videos are neither checked nor converted (nor needed)."""
     from lerobot import __version__ as lerobot_version
 
     h = source_hash(src_dir)
     mark = _marker(out_dir)
     if mark.get("source_hash") == h and mark.get("lerobot") == lerobot_version \
-            and (out_dir / "meta" / "info.json").is_file():
+            and mark.get("video", "check") == video and (out_dir / "meta" / "info.json").is_file():
         return Prepared(out_dir, "v2.1", converted=False)
-    info = validate_v21(src_dir)
+    info = validate_v21(src_dir, videos=video != "none")
     with atomic_dir(out_dir) as tmp:
         work = tmp / "work"
-        shutil.copytree(src_dir, work / "dataset")
+        shutil.copytree(src_dir, work / "dataset", copy_function=_link_or_copy)
+        if video == "none":
+            info = drop_videos(work / "dataset", info)
         stats_computed = _ensure_episodes_stats(work / "dataset", info)
         _run_converter(work / "dataset", repo_id)
         for entry in (work / "dataset").iterdir():
@@ -263,13 +305,15 @@ def convert_v21(src_dir: Path, out_dir: Path, repo_id: str) -> Prepared:
         shutil.rmtree(work)
         (tmp / MARKER).write_text(json.dumps({
             "source": str(src_dir), "source_hash": h, "lerobot": lerobot_version,
-            "from_version": "v2.1", "stats_computed": stats_computed}, indent=2) + "\n")
+            "from_version": "v2.1", "stats_computed": stats_computed, "video": video},
+            indent=2) + "\n")
     return Prepared(out_dir, "v2.1", converted=True, stats_computed=stats_computed)
 
 
-def prepare_lerobot(src_dir: str | Path, out_dir: str | Path, repo_id: str) -> Prepared:
+def prepare_lerobot(src_dir: str | Path, out_dir: str | Path, repo_id: str,
+                    video: str = "check") -> Prepared:
     """The v3.0 dataset for a LeRobot source: ``src_dir`` itself (v3.0) or a converted copy
-    at ``out_dir`` (v2.1)."""
+    at ``out_dir`` (v2.1; ``video="none"``: converted without its videos)."""
     src = Path(src_dir)
     if not src.is_dir():
         raise SourceError(f"{src}: source dataset directory not found")
@@ -278,7 +322,7 @@ def prepare_lerobot(src_dir: str | Path, out_dir: str | Path, repo_id: str) -> P
         open_dataset(src).episodes_table  # validate now: fail naming the file  # noqa: B018
         return Prepared(src, version, converted=False)
     if version == "v2.1":
-        return convert_v21(src, Path(out_dir), repo_id)
+        return convert_v21(src, Path(out_dir), repo_id, video)
     raise SourceError(f"{src / 'meta' / 'info.json'}: codebase_version {version!r} is not "
                       "supported (expected 'v2.1' or 'v3.0')")
 
@@ -444,6 +488,9 @@ def load_episode_vectors(dataset_dir: str | Path, episode_index: int) -> dict[st
     return LeRobotV3(dataset_dir).vectors(episode_index)
 
 
+VIDEO_SKIPPED = "skipped"  # video_status of every episode of a ``video: none`` source
+
+
 def index_video_status(ds: LeRobotV3, episode_index: int) -> str:
     """``none`` (no cameras), ``ok`` (every video file present) or ``missing``."""
     if not ds.video_keys:
@@ -452,19 +499,25 @@ def index_video_status(ds: LeRobotV3, episode_index: int) -> str:
     return "ok" if ok else "missing"
 
 
-def build_index(dataset_dir: str | Path, source: str) -> pl.DataFrame:
-    """``raw/<source>/index.parquet``: one row per episode, sorted by episode_index."""
+def build_index(dataset_dir: str | Path, source: str, *, video: str = "check"
+                ) -> pl.DataFrame:
+    """``raw/<source>/index.parquet``: one row per episode, sorted by episode_index.
+
+    ``video="none"`` (the source's ``video: none``): the dataset's videos are ignored,
+    ``cameras`` is empty and ``video_status`` is :data:`VIDEO_SKIPPED`."""
     ds = LeRobotV3(dataset_dir)
     eps = ds.episodes_table
+    cameras = [] if video == "none" else ds.video_keys
     rows = []
     for e in eps.iter_rows(named=True):
         ep = int(e["episode_index"])
         tasks = [str(t) for t in (e.get("tasks") or [])]
+        status = VIDEO_SKIPPED if video == "none" else index_video_status(ds, ep)
         rows.append({
             "episode_id": episode_id(source, ep), "episode_index": ep,
             "task": tasks[0] if tasks else "", "raw_instruction": " ".join(tasks),
-            "length": int(e["length"]), "fps": ds.fps, "cameras": ds.video_keys,
-            "video_status": index_video_status(ds, ep), "dataset_dir": str(ds.dir),
+            "length": int(e["length"]), "fps": ds.fps, "cameras": cameras,
+            "video_status": status, "dataset_dir": str(ds.dir),
         })
     schema = {"episode_id": pl.String, "episode_index": pl.Int64, "task": pl.String,
               "raw_instruction": pl.String, "length": pl.Int64, "fps": pl.Float64,
