@@ -73,6 +73,19 @@ def bench_scores(context: dg.AssetExecutionContext, finevla: FineVLAResource
         "table": dg.MetadataValue.md(meta["table"]), "seconds": t["seconds"]})
 
 
+@dg.asset_check(asset=bench_items, description="Every question well formed: 4-8 unique "
+                 "options with the answer exactly once, yes/no and number answers valid, no "
+                 "answer written into its question, unique ids.")
+def bench_items_valid(finevla: FineVLAResource) -> dg.AssetCheckResult:
+    from finevla_pipeline.bench.build import items_dir
+    from finevla_pipeline.bench.items import item_problems, read_vqa
+    from finevla_pipeline.storage import DataRoot
+
+    problems = item_problems(read_vqa(items_dir(DataRoot(finevla.config().root)) / "vqa.jsonl"))
+    return dg.AssetCheckResult(passed=not problems, metadata={
+        "problems": len(problems), "first": dg.MetadataValue.json(problems[:10])})
+
+
 ASSETS = [bench_items, bench_predictions, bench_scores]
-CHECKS: list = []
+CHECKS: list = [bench_items_valid]
 SENSORS: list = []

@@ -19,6 +19,7 @@ from __future__ import annotations
 import hashlib
 import json
 import random
+import re
 from collections.abc import Iterable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -272,6 +273,33 @@ def caption_items(ep: EpisodeFacts, reference_steps: Iterable[str],
     return [CaptionItem(f"{ep.episode_id}#cap-{s}", ep.episode_id, ep.source, s,  # type: ignore[arg-type]
                         ep.task if s == "easy" else None, ep.facts, refs, span, dict(video or {}))
             for s in ("easy", "hard")]
+
+
+def item_problems(items: Iterable[VQAItem]) -> list[str]:
+    """What is wrong with a set of questions (empty: valid): ids unique, 4-8 unique options
+    with the answer exactly once at its letter, yes/no and number answers well formed, and
+    no answer written into its question."""
+    out, seen = [], set()
+    for q in items:
+        where = q.question_id
+        if where in seen:
+            out.append(f"{where}: duplicate question id")
+        seen.add(where)
+        if q.answer_type == "multiple_choice":
+            n = len(q.options)
+            if not MIN_OPTIONS <= n <= MAX_OPTIONS or len(set(q.options)) != n:
+                out.append(f"{where}: {n} options (need {MIN_OPTIONS}-{MAX_OPTIONS}, unique)")
+            elif q.options.count(q.answer_text) != 1 or \
+                    q.options[LETTERS.index(q.answer)] != q.answer_text:
+                out.append(f"{where}: answer {q.answer!r} is not the one option {q.answer_text!r}")
+            if re.search(r"\b" + re.escape(q.answer_text.lower()) + r"\b", q.question.lower()):
+                out.append(f"{where}: the question names its answer {q.answer_text!r}")
+        elif q.answer_type == "yes_no" and q.answer not in ("yes", "no"):
+            out.append(f"{where}: yes_no answer {q.answer!r}")
+        elif q.answer_type == "number" and (not q.answer.isdigit() or re.search(
+                r"\b" + q.answer + r"\b", re.sub(r"\d+\.\d s\b", "", q.question))):
+            out.append(f"{where}: number answer {q.answer!r} malformed or in the question")
+    return out
 
 
 # ----------------------------------------------------------------------------- JSONL

@@ -42,7 +42,8 @@ res = {"finevla": FineVLAResource()}
 inst = dg.DagsterInstance.get()
 assert dg.materialize(pick(*%(stages)r), partition_key="sim", resources=res, instance=inst,
                       selection=%(stages)r).success
-assert dg.materialize(pick("bench_items"), resources=res, instance=inst).success
+checks = [c for c in defs.asset_checks if any(k.name == "bench_items_valid" for k in c.check_keys)]
+assert dg.materialize(pick("bench_items") + checks, resources=res, instance=inst).success
 for m in %(models)r:
     assert dg.materialize(pick("bench_predictions"), partition_key=m, resources=res,
                           instance=inst).success
@@ -157,6 +158,10 @@ def test_materializations_recorded_in_the_instance(bench_run, monkeypatch):
     assert "| facts |" in meta["table"].value
     parts = inst.get_materialized_partitions(dg.AssetKey("bench_predictions"))
     assert parts == set(MODELS)
+    check = inst.event_log_storage.get_latest_asset_check_execution_by_key(
+        [dg.AssetCheckKey(dg.AssetKey("bench_items"), "bench_items_valid")])
+    rec = next(iter(check.values()))
+    assert rec.status.value == "SUCCEEDED" and rec.event.asset_check_evaluation.passed
 
 
 def test_cli_build_writes_the_same_items(bench_run, tmp_path):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import re
 from collections import Counter
+from dataclasses import replace
 
 from bench_fixtures import sim_facts
 
@@ -12,6 +13,7 @@ from finevla_pipeline.bench.facts import DIMENSIONS
 from finevla_pipeline.bench.items import (
     LETTERS,
     caption_items,
+    item_problems,
     item_rng,
     read_captions,
     read_vqa,
@@ -99,3 +101,18 @@ def test_jsonl_round_trip_is_byte_stable(tmp_path):
     assert all((c.instruction is None) == (c.setting == "hard") for c in caps)
     again = write_jsonl((q.to_dict() for q in items), tmp_path / "again.jsonl")
     assert again.read_bytes() == p1.read_bytes()
+
+
+def test_item_problems_finds_each_kind_of_broken_item():
+    items = all_items()
+    assert item_problems(items) == []
+    mc = next(q for q in items if q.answer_type == "multiple_choice")
+    num = next(q for q in items if q.answer_type == "number")
+    bad = [replace(mc, options=mc.options[:3]),
+           replace(mc, question_id="x#q2", answer="A" if mc.answer != "A" else "B"),
+           replace(mc, question_id="x#q3", question=f"Is it {mc.answer_text}?"),
+           replace(num, question_id="x#q4", question=f"{num.question} ({num.answer})"),
+           replace(mc, question_id="x#q5", answer_type="yes_no", answer="maybe")]
+    got = item_problems(bad + [bad[-1]])
+    assert [g.split(": ", 1)[1].split(" ")[0] for g in got] == \
+        ["3", "answer", "the", "number", "yes_no", "duplicate", "yes_no"], got
