@@ -88,7 +88,8 @@ class TextResampler(nn.Module):
             raise ValueError(f"text_dim ({text_dim}) is not a multiple of {head_dim}")
         self.heads, self.head_dim = text_dim // head_dim, head_dim
         self.query = nn.Parameter(torch.randn(slots, self.heads, head_dim) * 0.02)
-        self.norm = nn.LayerNorm(text_dim)
+        # no affine: the frozen states need no gradient, so autograd skips the B x L part
+        self.norm = nn.LayerNorm(text_dim, elementwise_affine=False)
         self.out = nn.Linear(text_dim, d)
 
     def forward(self, text: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
