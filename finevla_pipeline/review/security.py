@@ -1,6 +1,7 @@
 """Reviewer accounts, sessions, bearer tokens and CSRF tokens.
 
-* Passwords: argon2id (argon2-cffi defaults).
+* Passwords: argon2id (argon2-cffi defaults), checked one at a time on a niced thread so
+  a login flood cannot starve the other requests of CPU.
 * Browser sessions: a random 32-byte id in an ``HttpOnly; SameSite=Strict`` cookie; only its
   sha256 is stored, with an expiry and a per-session CSRF token.
 * API clients: ``Authorization: Bearer <token>``; the token is shown once by
@@ -12,10 +13,15 @@
 
 from __future__ import annotations
 
+import contextlib
 import datetime as dt
 import hashlib
 import hmac
+import os
 import secrets
+import sys
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 from argon2 import PasswordHasher
@@ -42,11 +48,29 @@ def hash_password(password: str) -> str:
     return _hasher.hash(password)
 
 
-def verify_password(password_hash: str, password: str) -> bool:
+def _lower_priority() -> None:
+    """Linux: nice this thread only (argon2's own threads inherit it from their creator)."""
+    if sys.platform == "linux":
+        with contextlib.suppress(OSError):
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), ARGON2_NICE)
+
+
+# one argon2 check at a time, at a lower CPU priority: a login flood then uses the CPU the
+# other requests leave over instead of starving them (argon2 is CPU- and memory-bound)
+ARGON2_NICE = 10
+_ARGON2 = ThreadPoolExecutor(max_workers=1, thread_name_prefix="argon2",
+                             initializer=_lower_priority)
+
+
+def _verify(password_hash: str, password: str) -> bool:
     try:
         return _hasher.verify(password_hash, password)
     except (VerificationError, InvalidHashError):
         return False
+
+
+def verify_password(password_hash: str, password: str) -> bool:
+    return _ARGON2.submit(_verify, password_hash, password).result()
 
 
 @dataclass(frozen=True)
