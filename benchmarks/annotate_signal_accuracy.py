@@ -183,15 +183,16 @@ def _oracle():
     return (oracle.review_draft, row) if row is not None else None
 
 
-def oracle_approves(demo, steps: list[KStep], oracle) -> bool:
+def oracle_approves(demo, steps: list[KStep], oracle) -> tuple[bool, list[str]]:
+    """Approved as written? And the oracle's findings (dimension: message) when not."""
     from finevla_pipeline.annotate.render import skeleton_draft
     from finevla_policy.sim.recording import ground_truth_row
 
     review, truth_row = oracle
     d = skeleton_draft(f"sim/{demo.seed}", steps)
-    _, corr = review(d.steps_json(), d.slots_json(), truth_row(ground_truth_row(demo, "sim",
+    j, corr = review(d.steps_json(), d.slots_json(), truth_row(ground_truth_row(demo, "sim",
                                                                              demo.seed)))
-    return corr is None
+    return corr is None, [f"{f.dimension}: {f.message}" for f in j.findings]
 
 
 def _suite(seeds: int, tasks: list[str] | None):
@@ -249,15 +250,18 @@ def run(seeds: int, tasks: list[str] | None, config: Path | None = None) -> dict
         steps = annotate_signals(demo_signals(demo, fps))
         n += 1
         scores = {**score_demo(demo, steps), **score_labels(demo, steps, fps)}
+        found: list[str] = []
         if oracle is not None:
-            scores["oracle_approved"] = [oracle_approves(demo, steps, oracle)]
+            ok, found = oracle_approves(demo, steps, oracle)
+            scores["oracle_approved"] = [ok]
         for k, v in scores.items():
             totals[k] += v
             per_task.setdefault(task.name, defaultdict(list))[k] += v
             if not all(v):
                 misses.append({"task": task.name, "variant": var.name, "seed": seed,
                                "metric": k, "gt": [s.name for s in demo.steps],
-                               "got": [s.primitive for s in steps]})
+                               "got": [s.primitive for s in steps],
+                               **({"oracle": found[:3]} if k == "oracle_approved" else {})})
     for env in envs.values():
         env.close()
     rate = {k: round(float(np.mean(v)), 4) for k, v in totals.items()}
