@@ -147,11 +147,11 @@ def record_maniskill(out_dir: str | Path, env_id: str = "FineVLA-Color-v1", epis
     """Record ``episodes`` short episodes of a FineVLA suite env with ManiSkill's
     ``RecordEpisode`` (state only); the TCP target moves along a small arc and the gripper
     closes half way. Returns the ``trajectory.h5`` path."""
+    from finevla_policy.sim import envs  # noqa: I001 - first: it sets Vulkan up before SAPIEN loads
+
     import gymnasium as gym
     from mani_skill.utils.wrappers import RecordEpisode
     from scipy.spatial.transform import Rotation
-
-    from finevla_policy.sim import envs  # first: it configures Vulkan before SAPIEN loads
 
     env = gym.make(env_id, obs_mode="state_dict", render_backend="none",
                    max_episode_steps=steps)
