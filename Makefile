@@ -78,6 +78,7 @@ bench: setup
 	$(PY) benchmarks/bench_ingest.py
 	$(PY) benchmarks/bench_dtw.py
 	$(PY) benchmarks/bench_eval.py
+	$(PY) benchmarks/bench_train.py
 
 lint: python-env
 	$(VENV)/bin/ruff check finevla_pipeline finevla_policy tests benchmarks
