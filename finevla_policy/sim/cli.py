@@ -66,8 +66,8 @@ def _list() -> int:
 
 
 def _generate(a) -> int:
-    from finevla_policy.sim.spec import GenerationSpec as SimSpec
     from finevla_policy.sim.dataset import MANIFEST, generate_dataset
+    from finevla_policy.sim.spec import GenerationSpec as SimSpec
 
     cams = [] if a.cameras in ([], ["none"]) else list(a.cameras)
     spec = SimSpec(tasks=_tasks_arg(a.task), episodes_per_variant=a.episodes, seed=a.seed,

@@ -20,10 +20,10 @@ from typing import Any
 import numpy as np
 import polars as pl
 
-from finevla_policy.storage import episode_id, write_parquet
 from finevla_policy.sim.facts import episode_labels, step_records
 from finevla_policy.sim.rollout import Demo
 from finevla_policy.sim.tasks import CONTROL_FREQ
+from finevla_policy.storage import episode_id, write_parquet
 
 MAX_OBJECTS = 2
 STATE_PER_ARM = 15
