@@ -16,14 +16,35 @@ from sklearn.manifold import MDS
 from finevla_pipeline.storage import write_bytes
 
 
+def classical_mds(M: np.ndarray) -> np.ndarray:
+    """Torgerson's classical MDS in 2-D: the top two eigenvectors of the double-centred
+    squared distances, negative eigenvalues clipped to 0 (a nearly 1-D or all-zero matrix
+    gives a zero second axis, never NaN)."""
+    n = M.shape[0]
+    J = np.eye(n) - 1.0 / n
+    B = -0.5 * J @ (M ** 2) @ J
+    w, v = np.linalg.eigh((B + B.T) / 2)
+    top = np.argsort(w)[::-1][:2]
+    return v[:, top] * np.sqrt(np.clip(w[top], 0.0, None))
+
+
 def mds_embedding(M: np.ndarray, seed: int = 0) -> np.ndarray:
-    """2-D metric MDS of a precomputed distance matrix (fixed random_state)."""
+    """2-D metric MDS (SMACOF, fixed random_state) of a precomputed distance matrix,
+    started from the classical solution; the classical one where SMACOF gives non-finite
+    coordinates (seen with sklearn's own classical init on nearly 1-D matrices)."""
     n = M.shape[0]
     if n < 3:
         return np.c_[np.arange(n, dtype=float), np.zeros(n)]
-    mds = MDS(n_components=2, metric="precomputed", random_state=seed, n_init=1,
-              init="classical_mds")
-    return mds.fit_transform(M)
+    x0 = classical_mds(M)
+    if not np.any(M > 0):
+        return x0
+    xy = _smacof(M, x0, seed)
+    return xy if np.isfinite(xy).all() else x0
+
+
+def _smacof(M: np.ndarray, x0: np.ndarray, seed: int) -> np.ndarray:
+    mds = MDS(n_components=2, metric="precomputed", random_state=seed, n_init=1)
+    return mds.fit_transform(M, init=x0)
 
 
 def cluster_figure(M: np.ndarray, labels: np.ndarray, is_rep: np.ndarray, title: str

@@ -196,3 +196,16 @@ def test_nested_cut_finds_every_planted_strategy(kinds: tuple[str, ...]) -> None
     assert np.mean(aris) >= 0.95, aris
     if "retry" in kinds:
         assert np.mean(aris_paper) < 0.5, aris_paper  # the under-split the nested cut fixes
+
+
+def test_mds_embedding_is_finite_on_degenerate_matrices() -> None:
+    """The cluster figure's MDS: a nearly one-dimensional matrix (which gave NaN with
+    sklearn's own classical init) and an all-zero one (duplicates) embed to finite points
+    that keep the 1-D order."""
+    from finevla_pipeline.dedupe.plots import mds_embedding
+    x = np.r_[np.linspace(0, 1, 8), [0.5 + 1e-9]]
+    xy = mds_embedding(np.abs(x[:, None] - x[None, :]))
+    assert np.isfinite(xy).all()
+    main_axis = xy[:, int(np.argmax(xy.var(axis=0)))]
+    assert abs(np.corrcoef(main_axis, x)[0, 1]) > 0.999
+    assert np.array_equal(mds_embedding(np.zeros((5, 5))), np.zeros((5, 2)))
