@@ -163,7 +163,8 @@ class FineVLAEnv(BaseEnv):
         self.robot_init_qpos_noise = robot_init_qpos_noise
         self.camera_size = int(camera_size)
         self.camera_uids = None if cameras is None else tuple(cameras)
-        kwargs.setdefault("render_backend", default_render_backend())
+        if "render_backend" not in kwargs:  # probing the default asks Vulkan for a device
+            kwargs["render_backend"] = default_render_backend()
         kwargs.setdefault("control_mode", "pd_ee_pose")
         super().__init__(*args, robot_uids=robot_uids, **kwargs)
 
