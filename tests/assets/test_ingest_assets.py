@@ -180,9 +180,10 @@ def test_one_bad_source_fails_only_its_partition(tmp_path: Path,
            "preset": "g1_inspire_2"}  # a typo
     cfg = write_config(tmp_path / "finevla.yaml", tmp_path / "data", [good, bad])
     res = subprocess.run(
-        [sys.executable, "-c", ("from finevla_pipeline.definitions import defs;"
-                                "print(sorted(defs.resolve_job_def('__ASSET_JOB')"
-                                ".partitions_def.get_partition_keys()))")],
+        [sys.executable, "-c", ("import dagster as dg;"
+                                "from finevla_pipeline.definitions import defs;"
+                                "print(sorted(defs.resolve_assets_def(dg.AssetKey("
+                                "'raw_episodes')).partitions_def.get_partition_keys()))")],
         env={**os.environ, "FINEVLA_CONFIG": str(cfg)}, capture_output=True, text=True,
         timeout=300, check=False)
     assert res.returncode == 0, res.stderr[-2000:]
