@@ -147,14 +147,15 @@ def _eta(times: dict[str, list[float]], todo: list[Stage]) -> str:
 
 
 def execute(stages: list[Stage], cli: bool, root: Path) -> dict:
-    prev = root / "experiment.json"
-    base = json.loads(prev.read_text()).get("wall_seconds", 0.0) if prev.is_file() else 0.0
-    t0, times, log = time.perf_counter() - base, {}, []
+    path = root / "experiment.json"
+    prev = json.loads(path.read_text()) if path.is_file() else {}
+    before = {s["stage"]: s for s in prev.get("stages", [])}  # keep a resumed run's times
+    t0, times, log = time.perf_counter() - prev.get("wall_seconds", 0.0), {}, []
     for i, st in enumerate(stages):
         head = f"[{i + 1}/{len(stages)}] {st.label}"
         if is_done(st):
             print(f"{head}: done already, skipped", flush=True)
-            log.append({"stage": st.label, "skipped": True})
+            log.append({**before.get(st.label, {}), "stage": st.label, "skipped": True})
             continue
         print(f"{head}: running ({_eta(times, [s for s in stages[i:] if not is_done(s)])})",
               flush=True)
