@@ -325,3 +325,33 @@ def test_episodes_without_structured_facts_are_left_pending(env) -> None:
     report = service.import_source(store, env.cfg, env.cfg.source("sim"))
     assert report["oracle"]["no_truth"] == 3 and report["oracle"]["approved"] == 0
     assert {it.status for it in store.queue(source="sim", status=None)} == {"pending"}
+
+
+def _tilt_truth(axis="forward", direction="clockwise") -> oracle.Truth:
+    """PICK_PLACE whose lift is the Pose task's tilt: the GT (generator >= 4) records the
+    measured horizontal axis and the direction about it."""
+    row = gt_row()
+    steps = json.loads(row["steps"])
+    steps[3]["name"] = "tilt"
+    steps[3]["facts"]["trajectory_orientation"].update(
+        rotation_axis=axis, rotation_direction=direction, rotation_angle_deg=80.0)
+    row["steps"] = json.dumps(steps)
+    t = oracle.truth_from_row(row)
+    assert t is not None
+    return t
+
+
+def test_tilt_about_a_horizontal_axis_is_judged_against_the_recorded_axis() -> None:
+    steps, slots = good()
+    slots["Step4"]["action_sequence"]["primitive"] = "rotate"
+    slots["Step4"]["trajectory_orientation"] = {
+        "translation_direction": ["up"], "extent_m": 0.08, "rotation_axis": "forward",
+        "rotation_direction": "clockwise", "rotation_angle_deg": 80.0}
+    steps["Step4"] = ("The arm turns the red cube clockwise about the forward axis by about "
+                      "80 degrees, moving up about 8 cm.")
+    j, c = oracle.review_draft(steps, slots, _tilt_truth())
+    assert c is None and j.verdicts["motion_direction"] == "pass", [f.message for f in j.findings]
+    # the other direction about the same axis, or another horizontal axis, is wrong
+    wrong_dir = oracle.judge(steps, slots, _tilt_truth(direction="counter-clockwise"))
+    assert "motion_direction" in wrong_dir.failed
+    assert "motion_direction" in oracle.judge(steps, slots, _tilt_truth(axis="lateral")).failed

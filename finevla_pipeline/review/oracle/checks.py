@@ -226,10 +226,9 @@ def check_rotation(c: StepCtx, claim: tuple[str | None, str | None, float | None
     gdir = None if abs(yaw) < tol.gt_rotation_deg else (
         "counterclockwise" if yaw > 0 else "clockwise")
     if raxis != "vertical" or rdir == "other":
-        if gt_rot_step and raxis != "vertical":
-            c.fail("motion_direction", f"rotates about the {raxis} axis; the ground truth "
-                   "rotates about the vertical")
-        return  # the GT records yaw only: a rotation about another axis is not judged
+        if raxis != "vertical" and raxis:
+            _check_horizontal_rotation(c, rdir, raxis, gt_rot_step)
+        return
     if gdir == rdir:
         c.out.ok("motion_direction")
         return
@@ -244,6 +243,38 @@ def check_rotation(c: StepCtx, claim: tuple[str | None, str | None, float | None
     else:  # the GT turns the other way by at least gt_rotation_deg: wrong, however small
         c.fail("motion_direction", f"rotates {rdir}; the ground truth rotates {gdir} by about "
                f"{round(abs(yaw))} degrees")
+
+
+def _gt_axes(c: StepCtx) -> dict[str, str]:
+    """Rotation axis -> direction ("clockwise" / "counterclockwise" / "none") that the GT
+    records on the aligned steps (generator >= 4 records the tilt's measured axis; older
+    ground truth records yaw only, i.e. "vertical")."""
+    out: dict[str, str] = {}
+    for g in c.a.group:
+        axis = g.f("trajectory_orientation", "rotation_axis")
+        if axis:
+            d = str(g.f("trajectory_orientation", "rotation_direction") or "none")
+            out[str(axis)] = d.replace("counter-clockwise", "counterclockwise")
+    return out
+
+
+def _check_horizontal_rotation(c: StepCtx, rdir: str | None, raxis: str,
+                               gt_rot_step: bool) -> None:
+    """A rotation about a horizontal axis (both sides use the dominant rotation-vector
+    component, counterclockwise seen from the axis' positive end): right when the GT turns
+    about the same axis the same way; wrong when the GT names another axis or direction."""
+    axes = _gt_axes(c)
+    if raxis in axes:
+        gdir = axes[raxis]
+        if rdir in (None, "other") or gdir == "none" or gdir == rdir:
+            c.out.ok("motion_direction")
+        else:
+            c.fail("motion_direction", f"rotates {rdir} about the {raxis} axis; the ground "
+                   f"truth rotates {gdir} about it")
+    elif gt_rot_step:
+        named = ", ".join(sorted(axes)) or "vertical"
+        c.fail("motion_direction", f"rotates about the {raxis} axis; the ground truth "
+               f"rotates about the {named}")
 
 
 # --------------------------------------------------------------------------- state
