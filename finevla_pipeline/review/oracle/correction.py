@@ -27,19 +27,34 @@ def gt_kstep(g: GTStep, truth: Truth) -> KStep:
     fps = truth.fps
     dirs = g.dirs if g.extent >= 0.015 else ()
     rot = g.rotation if g.rotation in ("clockwise", "counterclockwise") else None
+    tilt = _tilt_rotation(g)
     kprim = _KPRIM.get(g.name, "other" if g.name not in ("hold",) else "hold")
     return KStep(start=g.start, stop=g.end, start_s=g.start / fps, end_s=g.end / fps,
                  primitive=kprim, actors=(g.arm,), gripper_state=g.gripper,
                  translation=dirs if g.name != "retry" else (), extent_m=g.extent or None,
-                 rotation_axis="vertical" if rot and g.name != "tilt" else None,
-                 rotation_direction=rot if g.name != "tilt" else None,
-                 rotation_deg=abs(g.yaw) if rot else None,
+                 rotation_axis=tilt[0] if tilt else (
+                     "vertical" if rot and g.name != "tilt" else None),
+                 rotation_direction=tilt[1] if tilt else (rot if g.name != "tilt" else None),
+                 rotation_deg=tilt[2] if tilt else (abs(g.yaw) if rot else None),
                  approach=APPROACH_MOVE.get(str(g.f("contact_approach", "approach_direction")))
                  if g.name == "descend" else None,
                  retry=g.name == "grasp" and g.attempt > 1,
                  attempt=g.attempt if g.attempt > 1 else None,
                  failure="missed_grasp" if g.name == "retry" else None,
                  target=truth.target_phrase() or None)
+
+
+def _tilt_rotation(g: GTStep) -> tuple[str, str, float] | None:
+    """(axis, direction, degrees) of a tilt step whose GT records its measured horizontal
+    axis (generator >= 4); None for other steps and for older ground truth."""
+    if g.name != "tilt":
+        return None
+    axis = g.f("trajectory_orientation", "rotation_axis")
+    d = str(g.f("trajectory_orientation", "rotation_direction") or "")
+    d = d.replace("counter-clockwise", "counterclockwise")
+    if not axis or axis == "vertical" or d not in ("clockwise", "counterclockwise"):
+        return None
+    return str(axis), d, float(g.f("trajectory_orientation", "rotation_angle_deg") or 0.0)
 
 
 def render_gt_slots(g: GTStep, truth: Truth, order: int) -> dict:
@@ -61,7 +76,7 @@ def render_gt_step(g: GTStep, truth: Truth) -> str:
     elif g.name == "retry" and dirs:
         extra += (f", and backs off {' and '.join(dirs)} about {round(g.extent * 100)} cm "
                   "to try again")
-    elif g.name == "tilt":
+    elif g.name == "tilt" and _tilt_rotation(g) is None:  # older GT: a phrase, no axis
         extra += f", {g.f('trajectory_orientation', 'rotation_direction')}"
     if g.name in ("lower", "release", "hold") and g.relation and g.relation not in (
             "on the table", "lifted in the air"):
