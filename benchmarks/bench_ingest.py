@@ -85,17 +85,25 @@ print(build_index(p.dataset_dir, "g1").height)
 """
 
 
-def _timed_run(cmd: list[str], code: Path = REPO) -> float:
+def _cpu_children() -> float:
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
+def _timed_run(cmd: list[str], code: Path = REPO) -> tuple[float, float]:
+    """(wall s, CPU s) of one subprocess; the CPU seconds (user + system, the process and
+    every descendant it waited for) are what a loaded machine distorts least."""
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "PYTHONPATH": str(code)}
-    t0 = time.perf_counter()
-    res = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=REPO, check=False)
-    dt = time.perf_counter() - t0
+    c0, t0 = _cpu_children(), time.perf_counter()
+    # cwd = the code's root: ``python -c`` puts the working directory first on sys.path
+    res = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=code, check=False)
+    dt, cpu = time.perf_counter() - t0, _cpu_children() - c0
     if res.returncode != 0:
         raise SystemExit(f"{cmd[:3]} failed (exit {res.returncode}):\n{res.stderr[-3000:]}")
-    return dt
+    return dt, cpu
 
 
-def converter_seconds(g1: Path, tmp: Path, r: int) -> float:
+def converter_seconds(g1: Path, tmp: Path, r: int) -> tuple[float, float]:
     work = tmp / f"conv{r}" / "g1"
     shutil.copytree(g1, work)  # not timed: the converter works on (and moves) a copy
     dt = _timed_run([sys.executable, "-m", "lerobot.scripts.convert_dataset_v21_to_v30",
@@ -104,7 +112,7 @@ def converter_seconds(g1: Path, tmp: Path, r: int) -> float:
     return dt
 
 
-def ours_seconds(g1: Path, tmp: Path, r: int, code: Path = REPO) -> float:
+def ours_seconds(g1: Path, tmp: Path, r: int, code: Path = REPO) -> tuple[float, float]:
     out = tmp / f"ours{r}" / "dataset"
     dt = _timed_run([sys.executable, "-c", OURS, str(g1), str(out)], code)
     shutil.rmtree(out.parent)
@@ -120,18 +128,21 @@ def versus_converter(g1: Path, tmp: Path, repeats: int, baseline: Path | None) -
         order = names[r % len(names):] + names[:r % len(names)]  # rotate who goes first
         t = {name: runs[name](g1, tmp, r) for name in order}
         rows.append((r, order[0], t))
-        print(f"# repeat {r}: " + ", ".join(f"{n} {t[n]:.2f} s" for n in names), flush=True)
-    head = ["repeat", "first"] + [f"{n} s" for n in names] + [f"{n} / converter"
-                                                               for n in names[1:]]
+        print(f"# repeat {r}: " + ", ".join(f"{n} {t[n][0]:.2f} s wall, {t[n][1]:.2f} s CPU"
+                                            for n in names), flush=True)
+    head = ["repeat", "first"] + [f"{n} wall / CPU s" for n in names] + [
+        f"{n} / converter wall, CPU" for n in names[1:]]
     print("\n| " + " | ".join(head) + " |\n|" + "---|" * len(head))
     for r, first, t in rows:
-        cells = [str(r), first] + [f"{t[n]:.2f}" for n in names] + [
-            f"{t[n] / t['converter']:.2f}" for n in names[1:]]
+        cells = [str(r), first] + [f"{t[n][0]:.2f} / {t[n][1]:.2f}" for n in names] + [
+            f"{t[n][0] / t['converter'][0]:.2f}, {t[n][1] / t['converter'][1]:.2f}"
+            for n in names[1:]]
         print("| " + " | ".join(cells) + " |")
     for n in names[1:]:
-        ratios = [t[n] / t["converter"] for _, _, t in rows]
-        print(f"median {n} / converter: {statistics.median(ratios):.2f} (min {min(ratios):.2f},"
-              f" max {max(ratios):.2f}; target for ours <= 1.5)")
+        for i, what in ((0, "wall"), (1, "CPU")):
+            ratios = [t[n][i] / t["converter"][i] for _, _, t in rows]
+            print(f"median {n} / converter, {what}: {statistics.median(ratios):.2f} "
+                  f"(min {min(ratios):.2f}, max {max(ratios):.2f}; target for ours <= 1.5)")
     print()
 
 
