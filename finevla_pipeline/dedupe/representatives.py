@@ -21,7 +21,7 @@ import polars as pl
 
 from finevla_pipeline.dedupe.cluster import Clustering, medoid
 
-GOOD_VIDEO = ("ok", "none")
+GOOD_VIDEO = ("ok", "none", "skipped")  # skipped: a `video: none` source
 
 MEMBER_SCHEMA: dict[str, Any] = {
     "episode_id": pl.String, "episode_index": pl.Int64, "task": pl.String,
