@@ -4,10 +4,10 @@ marks a run whose worker was killed FAILED instead of leaving it STARTED forever
 
 from __future__ import annotations
 
-import os
-
 from dagster import DagsterEventType, DefaultRunLauncher
 from dagster._core.launcher.base import CheckRunHealthResult, WorkerStatus
+
+from finevla_pipeline.storage import pid_alive
 
 
 def run_worker_pid(instance, run_id: str) -> int | None:
@@ -19,16 +19,6 @@ def run_worker_pid(instance, run_id: str) -> int | None:
         if pid is not None:
             return int(getattr(pid, "value", pid))
     return None
-
-
-def pid_running(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 class MonitoredRunLauncher(DefaultRunLauncher):
@@ -43,7 +33,7 @@ class MonitoredRunLauncher(DefaultRunLauncher):
         if pid is None:  # no worker has reported yet: the start timeout covers this case
             return CheckRunHealthResult(WorkerStatus.RUNNING, "no run worker pid yet",
                                         transient=True)
-        if pid_running(pid):
+        if pid_alive(pid):
             return CheckRunHealthResult(WorkerStatus.RUNNING, run_worker_id=str(pid))
         return CheckRunHealthResult(
             WorkerStatus.FAILED, f"the run worker (pid {pid}) is no longer running: killed "

@@ -111,7 +111,8 @@ def _owner_tag() -> str:
     return f"p{os.getpid()}h{_host()}"
 
 
-def _pid_alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
+    """Is a process with this pid running on this host (a foreign one counts as alive)?"""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -126,7 +127,7 @@ def _stale(entry: os.DirEntry[str], name: str, now: float) -> bool:
     rest = entry.name[len(name) + 2:]  # after ".<name>."
     m = re.match(r"^p(\d+)h([A-Za-z0-9]*)\.[a-z0-9_]+.*\.tmp$", rest)
     if m and m.group(2) == _host():
-        return int(m.group(1)) != os.getpid() and not _pid_alive(int(m.group(1)))
+        return int(m.group(1)) != os.getpid() and not pid_alive(int(m.group(1)))
     ours = m or re.match(r"^[a-z0-9_]{8}.*\.tmp$", rest) or re.match(r"^old-\d+$", rest)
     try:
         age = now - entry.stat(follow_symlinks=False).st_mtime

@@ -30,3 +30,15 @@ def dagster_home(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     (home / "dagster.yaml").write_text("telemetry:\n  enabled: false\n")
     monkeypatch.setenv("DAGSTER_HOME", str(home))
     return home
+
+
+@pytest.fixture(autouse=True)
+def _needs_vulkan(request: pytest.FixtureRequest) -> None:
+    """Tests marked ``sim`` need SAPIEN with a Vulkan driver; they skip without one."""
+    if request.node.get_closest_marker("sim") is None:
+        return
+    from finevla_policy.sim.vulkan import vulkan_status
+
+    ok, reason = vulkan_status()
+    if not ok:
+        pytest.skip(reason)

@@ -11,8 +11,8 @@ from finevla_pipeline.dedupe.dtw.sqrt import _sqrt
 
 
 @nb.njit(cache=True, nogil=True, inline="always")
-def acos_poly(a: float) -> float:
-    """arccos(a) for 0 <= a <= 1, |error| <= 2e-8 rad (A&S 4.4.46)."""
+def _acos_series(a: float) -> float:
+    """The A&S 4.4.46 polynomial ``P(a)`` with ``arccos(a) = sqrt(1 - a) * P(a)``."""
     p = _A7
     p = p * a + _A6
     p = p * a + _A5
@@ -20,24 +20,20 @@ def acos_poly(a: float) -> float:
     p = p * a + _A3
     p = p * a + _A2
     p = p * a + _A1
-    p = p * a + _A0
-    return _sqrt(1.0 - a) * p
+    return p * a + _A0
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def acos_poly(a: float) -> float:
+    """arccos(a) for 0 <= a <= 1, |error| <= 2e-8 rad (A&S 4.4.46)."""
+    return _sqrt(1.0 - a) * _acos_series(a)
 
 
 @nb.njit(cache=True, nogil=True, inline="always")
 def acos_half_chord(r: float) -> float:
     """arccos(1 − r) for 0 <= r <= 1 as ``√r · P(1 − r)`` (the polynomial of ``acos_poly``):
     ``r = 0`` gives exactly 0."""
-    a = 1.0 - r
-    p = _A7
-    p = p * a + _A6
-    p = p * a + _A5
-    p = p * a + _A4
-    p = p * a + _A3
-    p = p * a + _A2
-    p = p * a + _A1
-    p = p * a + _A0
-    return _sqrt(r) * p
+    return _sqrt(r) * _acos_series(1.0 - r)
 
 
 # All hot-loop indices are uint64: numba wraps negative signed indices with a select, which
