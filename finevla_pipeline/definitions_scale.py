@@ -12,9 +12,9 @@ import dagster as dg
 from dagster_dask import dask_executor
 from dagster_k8s import k8s_job_executor
 
+from finevla_pipeline import definitions as _base  # a module: one Definitions at scope
 from finevla_pipeline.assets.common import source_partitions
 from finevla_pipeline.definitions import SOURCE_ASSETS
-from finevla_pipeline.definitions import defs as _base
 
 finevla_dask = dg.define_asset_job(
     "finevla_dask", selection=SOURCE_ASSETS, partitions_def=source_partitions,
@@ -28,4 +28,4 @@ dedupe_k8s = dg.define_asset_job(
     partitions_def=source_partitions, executor_def=k8s_job_executor,
     description="The dedupe stages, one Kubernetes pod per step (dagster-k8s).")
 
-defs = dg.Definitions.merge(_base, dg.Definitions(jobs=[finevla_dask, dedupe_dask, dedupe_k8s]))
+defs = dg.Definitions.merge(_base.defs, dg.Definitions(jobs=[finevla_dask, dedupe_dask, dedupe_k8s]))

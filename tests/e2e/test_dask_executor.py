@@ -43,8 +43,8 @@ def test_dedupe_job_on_local_dask_cluster(tmp_path, dagster_home, monkeypatch):
     run_cfg.write_text(yaml.safe_dump({"execution": {"config": {"cluster": {"local": {
         "n_workers": 1, "threads_per_worker": 1, "resources": {"dtw": 1}}}}}}))
     proc = subprocess.run(
-        [dagster, "job", "execute", "-m", "finevla_pipeline.definitions_scale", "-j", "dedupe_dask",
-         "-c", str(run_cfg), "--tags", '{"dagster/partition": "synth"}'],
+        [dagster, "job", "execute", "-m", "finevla_pipeline.definitions_scale",
+         "-j", "dedupe_dask", "-c", str(run_cfg), "--tags", '{"dagster/partition": "synth"}'],
         env=env, cwd=REPO, capture_output=True, text=True, timeout=300, check=False)
     assert proc.returncode == 0, (proc.stdout + proc.stderr)[-4000:]
     data = tmp_path / "data"
