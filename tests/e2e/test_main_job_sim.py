@@ -64,8 +64,12 @@ def test_finevla_main_on_sim(tmp_path, dagster_home):
 
     verified = pl.read_parquet(data / "verified" / "sim.parquet")
     own = verified.filter(pl.col("provenance") == "verified")
-    assert own.height == reps.height and set(own["reviewer"]) == {"sim-oracle"}
+    # every representative is reviewed; members the facts gate refused a representative's
+    # label are review items of their own (the sim oracle reviews them too)
+    assert set(reps["episode_id"]) <= set(own["episode_id"])
+    assert set(own["reviewer"]) == {"sim-oracle"}
     assert set(verified["provenance"]) <= {"verified", "propagated"}
+    assert verified["episode_id"].n_unique() == verified.height  # one label per episode
 
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
