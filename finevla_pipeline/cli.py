@@ -14,8 +14,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "review": ("finevla_pipeline.review.cli", "reviewer accounts and the review web app"),
     "annotate": ("finevla_pipeline.annotate.cli", "draft fine-grained annotations"),
     "bench": ("finevla_pipeline.bench.cli", "RoboFine-Bench: build items, predict, score"),
-    "mixtures": ("finevla_pipeline.mixtures.cli", "FG:Raw training mixtures: build, show, "
-                 "export (LeRobot v3.0)"),
+    "mixtures": ("finevla_pipeline.mixtures.cli",
+                 "FG:Raw training mixtures: build, show, export (LeRobot v3.0)"),
     "train": ("finevla_pipeline.train_cli", "train a steerable policy on a training mixture"),
     "report": ("finevla_pipeline.report.cli", "build the pipeline report, serve it on 127.0.0.1"),
 }
