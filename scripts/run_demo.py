@@ -74,6 +74,13 @@ def _read(path: Path) -> pl.DataFrame | None:
     return pl.read_parquet(path) if path.exists() else None
 
 
+def _n_reps(reps: pl.DataFrame | None) -> int:
+    if reps is None:
+        return 0
+    return int(reps["is_representative"].sum()) if "is_representative" in reps.columns \
+        else reps.height
+
+
 def _counts(df: pl.DataFrame | None, col: str) -> str:
     if df is None or col not in df.columns or df.height == 0:
         return "-"
@@ -95,7 +102,7 @@ def summarize(root: DataRoot, source: str) -> list[str]:
     if clusters is not None:
         n_cl = clusters.select(pl.col("cluster").n_unique()).item() if clusters.height else 0
         out.append(f"  clusters      {n_cl} over {clusters['task_id'].n_unique()} tasks; "
-                   f"{0 if reps is None else reps.height} representatives")
+                   f"{_n_reps(reps)} representatives")
     if drafts is not None and drafts.height:
         ok = drafts.filter(pl.col("status") == "ok") if "status" in drafts.columns else drafts
         out.append(f"  instructions  raw {ok['raw_words'].mean() or 0:.1f} -> FG "
