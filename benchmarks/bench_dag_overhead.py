@@ -80,6 +80,7 @@ def main() -> None:
     ap.add_argument("--workdir", type=Path)
     a = ap.parse_args()
     work = a.workdir or Path(tempfile.mkdtemp(prefix="finevla_dag_bench_"))
+    work.mkdir(parents=True, exist_ok=True)
     cfg = write_config(work, a.episodes)
     home = work / "data" / "dagster_home"
     env = {**os.environ, "FINEVLA_CONFIG": str(cfg), "DAGSTER_HOME": str(home),
