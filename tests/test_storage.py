@@ -57,7 +57,7 @@ def test_atomic_dir_replaces_the_whole_directory(tmp_path: Path) -> None:
 def test_atomic_dir_swaps_in_one_step_on_linux(tmp_path: Path, monkeypatch) -> None:
     """Where renameat2(RENAME_EXCHANGE) exists the swap is one call: ``path`` never goes
     missing; without it the two-rename fallback still gives the same result."""
-    from finevla_pipeline import storage
+    from finevla_policy import storage  # where the atomic writers live
 
     target = tmp_path / "d"
     with atomic_dir(target) as tmp:
