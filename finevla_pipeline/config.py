@@ -21,6 +21,8 @@ from pydantic import (
     model_validator,
 )
 
+from finevla_policy.sim.spec import GenerationSpec
+
 PRESETS_DIR = Path(__file__).resolve().parent.parent / "assets" / "presets"
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "finevla.yaml"
 
@@ -151,15 +153,11 @@ class Thresholds(_Strict):
     consistency_floor: float = 0.05
 
 
-class SimSpec(_Strict):
-    """Generation settings of a ``format: maniskill`` source (the embedded default)."""
+class SimSpec(GenerationSpec):
+    """Generation settings of a ``format: maniskill`` source (the embedded default): the
+    sim's own ``GenerationSpec`` fields, frozen like the rest of the config."""
 
-    tasks: list[str] = Field(default_factory=list)  # empty = every registered task
-    episodes_per_variant: int = 10
-    seed: int = 0
-    cameras: list[str] = Field(default_factory=lambda: ["base_camera"])
-    image_size: int = 128
-    options: dict[str, Any] = Field(default_factory=dict)
+    model_config = ConfigDict(extra="forbid", frozen=True)
 
 
 class StreamSpec(_Strict):

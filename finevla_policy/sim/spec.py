@@ -1,5 +1,5 @@
-"""Generation settings of a sim dataset, as the sim needs them (field for field the
-pipeline's ``config.SimSpec``, which ``generate_dataset`` also accepts)."""
+"""Generation settings of a sim dataset. The pipeline's ``config.SimSpec`` is this model,
+frozen (its fields are defined here once); ``generate_dataset`` accepts either."""
 
 from __future__ import annotations
 
