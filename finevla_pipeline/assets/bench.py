@@ -7,13 +7,12 @@ OpenAI-compatible endpoint). The library code is in ``finevla_pipeline.bench``.
 
 import dagster as dg
 
-from finevla_pipeline.assets.common import FineVLAResource, timed
-from finevla_pipeline.config import load_config
+from finevla_pipeline.assets.common import FineVLAResource, code_location_config, timed
 
 
 def _model_names() -> list[str]:
     try:
-        return [m.name for m in load_config().bench.models]
+        return [m.name for m in code_location_config().bench.models]
     except Exception as err:  # surfaced when the code location loads
         raise RuntimeError(f"cannot build bench model partitions: {err}") from err
 

@@ -8,6 +8,7 @@ call library code, write outputs through ``finevla_pipeline.storage`` and return
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -20,11 +21,18 @@ from finevla_pipeline.config import Config, SourceConfig, config_path_from_env, 
 from finevla_pipeline.storage import DataRoot
 
 
+@functools.cache
+def code_location_config() -> Config:
+    """The config the code location's static partitions are built from (sources, bench
+    models), loaded once per process (lenient: a bad source is set aside, not fatal)."""
+    return load_config(strict=False)
+
+
 def _source_names() -> list[str]:
     """Every source's name; a source with a bad entry is still a partition (it fails when
     materialized, naming the problem), so one typo does not take the others down."""
     try:
-        return load_config(strict=False).partition_names
+        return code_location_config().partition_names
     except Exception as err:  # surfaced when the code location loads
         raise RuntimeError(f"cannot build source partitions: {err}") from err
 
