@@ -19,8 +19,9 @@ import json
 import re
 import threading
 import time
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
-from typing import Self
+from http.server import BaseHTTPRequestHandler
+
+from http_double import LoopbackServer
 
 _MARK = re.compile(r"\[\[([a-z0-9_]+)\]\]")
 
@@ -30,7 +31,7 @@ def steps_reply(n: int, marker: str = "") -> str:
                        for i in range(1, n + 1)})
 
 
-class FakeOpenAIServer:
+class FakeOpenAIServer(LoopbackServer):
     def __init__(self, scripts: dict[str, list[str]] | None = None, default: str = "good"):
         self.scripts = {k: list(v) for k, v in (scripts or {}).items()}
         self.default = default
@@ -40,22 +41,11 @@ class FakeOpenAIServer:
         self.max_in_flight = 0
         self._lock = threading.Lock()
         self._stop = threading.Event()
-        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), self._handler())
-        self.httpd.daemon_threads = True
-        self.thread = threading.Thread(target=self.httpd.serve_forever, daemon=True)
-
-    @property
-    def base_url(self) -> str:
-        return f"http://127.0.0.1:{self.httpd.server_address[1]}/v1"
-
-    def __enter__(self) -> Self:
-        self.thread.start()
-        return self
+        self._serve()
 
     def __exit__(self, *exc) -> None:
         self._stop.set()
-        self.httpd.shutdown()
-        self.httpd.server_close()
+        super().__exit__(*exc)
 
     def count(self, marker: str) -> int:
         return sum(1 for r in self.requests if f"[[{marker}]]" in json.dumps(r))

@@ -14,13 +14,14 @@ from __future__ import annotations
 import json
 import re
 import threading
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
-from typing import Self
+from http.server import BaseHTTPRequestHandler
+
+from http_double import LoopbackServer
 
 _QID = re.compile(r"\[([^\]\s]+#q\d+)\]")
 
 
-class FakeBenchVLM:
+class FakeBenchVLM(LoopbackServer):
     def __init__(self, mode: str = "answer", key: dict[str, str] | None = None,
                  caption: list[str] | None = None):
         self.mode = mode
@@ -28,21 +29,7 @@ class FakeBenchVLM:
         self.caption = list(caption or ["The arm reaches the cube.", "It grasps the cube."])
         self.requests: list[dict] = []
         self._lock = threading.Lock()
-        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), self._handler())
-        self.httpd.daemon_threads = True
-        self.thread = threading.Thread(target=self.httpd.serve_forever, daemon=True)
-
-    @property
-    def base_url(self) -> str:
-        return f"http://127.0.0.1:{self.httpd.server_address[1]}/v1"
-
-    def __enter__(self) -> Self:
-        self.thread.start()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.httpd.shutdown()
-        self.httpd.server_close()
+        self._serve()
 
     def reply(self, body: dict) -> tuple[int, str]:
         with self._lock:
