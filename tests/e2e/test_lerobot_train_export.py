@@ -12,7 +12,6 @@ exported with ``finevla mixtures export`` (docs/mixtures.md), whose video is the
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import re
 import subprocess
@@ -21,21 +20,12 @@ from pathlib import Path
 
 import pytest
 import yaml
+from review_helpers import review_helpers
 
 REPO = Path(__file__).resolve().parents[2]
 RAW_TASK = "put the red cube in the green zone"
 
 
-def _review_helpers():
-    """tests/review/conftest.py as a plain module (make_dataset, write_tables, FRAMES...)."""
-    name = "finevla_review_test_fixtures"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, REPO / "tests" / "review" /
-                                                      "conftest.py")
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules[name] = mod  # its dataclasses look their module up
-        spec.loader.exec_module(mod)
-    return sys.modules[name]
 
 
 def lerobot_train_cmd(dataset_root: Path, repo_id: str, output_dir: Path) -> list[str]:
@@ -63,7 +53,7 @@ def exports(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     from finevla_pipeline.review.store import ReviewStore
     from finevla_pipeline.storage import DataRoot
 
-    h = _review_helpers()
+    h = review_helpers()
     tmp = tmp_path_factory.mktemp("fg_train")
     ds = h.make_dataset(tmp / "g1_dataset")
     cfg_path = tmp / "finevla.yaml"
@@ -156,7 +146,7 @@ def test_lerobot_train_on_fg_instruction_export(exports, tmp_path) -> None:
     instruction for labelled episodes; the original task is kept in ``raw_task``."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    frames = _review_helpers().FRAMES
+    frames = review_helpers().FRAMES
     ds = LeRobotDataset("finevla/g1_fg", root=exports["fg"])
     first, member, unlabelled = ds[0], ds[2 * frames + 1], ds[3 * frames]
     assert first["task"] == first["fg_instruction"] != ""
@@ -176,7 +166,7 @@ def test_lerobot_train_on_mixture_export(exports, tmp_path) -> None:
     linked, not re-encoded."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    frames = _review_helpers().FRAMES
+    frames = review_helpers().FRAMES
     root = exports["mix"]
     ds = LeRobotDataset("finevla/g1_fg", root=root)
     kinds = [ds[int(ds.meta.episodes[e]["dataset_from_index"])]["instruction_kind"]

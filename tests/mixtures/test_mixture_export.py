@@ -4,9 +4,7 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import dagster as dg
@@ -14,6 +12,7 @@ import numpy as np
 import polars as pl
 import pytest
 import yaml
+from review_helpers import review_helpers
 
 from finevla_pipeline.cli import main
 from finevla_pipeline.mixtures.export import export_copies
@@ -23,15 +22,6 @@ REPO = Path(__file__).resolve().parents[2]
 RAW = "put the red cube in the green zone"
 
 
-def _review_helpers():
-    name = "finevla_review_test_fixtures"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, REPO / "tests" / "review" /
-                                                      "conftest.py")
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules[name] = mod
-        spec.loader.exec_module(mod)
-    return sys.modules[name]
 
 
 def test_export_copies_match_weights_per_frame() -> None:
@@ -46,7 +36,7 @@ def test_export_copies_match_weights_per_frame() -> None:
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("mix_export")
-    ds = _review_helpers().make_dataset(tmp / "dataset")
+    ds = review_helpers().make_dataset(tmp / "dataset")
     cfg = tmp / "finevla.yaml"
     cfg.write_text(yaml.safe_dump({
         "data_root": str(tmp / "data"),
