@@ -23,7 +23,17 @@ _ERROR = re.compile(r"^\s*(?:[\w.]+\.)?(\w*(?:Error|Failure|Exception|Exit)): (.
 _WRAPPERS = {"DagsterExecutionStepExecutionError", "DagsterUserCodeProcessError",
              "DagsterExecutionInterruptedError", "DagsterUserCodeExecutionError",
              "DagsterEventLogInvalidForRun", "Error"}
-_STEP = re.compile(r'(STEP_SUCCESS|STEP_FAILURE) - .*?"?(\w+)"? ?(?:in|failed|$)')
+# Dagster's console line: "... - <pid> - <step key> - STEP_SUCCESS - ..."
+_STEP = re.compile(r" - (\w+) - (STEP_SUCCESS|STEP_FAILURE) - ")
+# the run's own failure event names its failed steps: "Steps failed: ['a', 'b']."
+_RUN_FAILED_STEPS = re.compile(r"RUN_FAILURE - .*Steps failed: \[([^\]]*)\]")
+
+
+def failed_steps(log: str) -> list[str]:
+    """Step keys a failed run's RUN_FAILURE event names (empty if it names none)."""
+    for m in _RUN_FAILED_STEPS.finditer(log):
+        return [k.strip().strip("'\"") for k in m.group(1).split(",") if k.strip()]
+    return []
 
 
 def useful_line(log: str) -> str:
@@ -67,16 +77,23 @@ def main(argv: list[str]) -> int:
         proc = subprocess.Popen(_command(args.select, args.partition), env=env, text=True,
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
         assert proc.stdout is not None
+        failed: set[str] = set()
         for line in proc.stdout:
             out.write(line)
             m = _STEP.search(line)
             if m:
-                print(f"{'ok  ' if m.group(1) == 'STEP_SUCCESS' else 'FAIL'} {m.group(2)}",
-                      flush=True)
+                ok = m.group(2) == "STEP_SUCCESS"
+                if not ok:
+                    failed.add(m.group(1))
+                print(f"{'ok  ' if ok else 'FAIL'} {m.group(1)}", flush=True)
         rc = proc.wait()
     if rc == 0:
         print(f"done: {args.select} for {args.partition}; full log {log}")
         return 0
+    text = log.read_text()
+    for key in failed_steps(text):  # a step whose own event line was not on the console
+        if key not in failed:
+            print(f"FAIL {key}")
     print(f"failed (exit {rc}); full log {log}")
-    print(useful_line(log.read_text()))
+    print(useful_line(text))
     return 1

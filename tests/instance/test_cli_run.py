@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from finevla_pipeline.cli_run import useful_line
+from finevla_pipeline.cli_run import _STEP, failed_steps, useful_line
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -33,6 +33,23 @@ def test_useful_line_is_the_root_cause() -> None:
     assert useful_line(LOG) == ("SourceError: /data/g1/meta/info.json: not found; is /data/g1 "
                                 "a LeRobot dataset?")
     assert useful_line("just one line\n") == "just one line"
+
+
+def test_step_lines_and_the_run_failures_step_list_are_parsed() -> None:
+    line = ('2026-12-15 09:46:50 +0000 - dagster - ERROR - __ASSET_JOB - 9c5a - 7252 - '
+            'raw_episodes - STEP_FAILURE - Execution of step "raw_episodes" failed.')
+    m = _STEP.search(line)
+    assert m and m.group(1) == "raw_episodes" and m.group(2) == "STEP_FAILURE"
+    ok = line.replace("ERROR", "DEBUG").replace("STEP_FAILURE - Execution of step "
+                                                '"raw_episodes" failed.',
+                                                'STEP_SUCCESS - Finished execution of step '
+                                                '"raw_episodes" in 1.2s.')
+    assert _STEP.search(ok).group(2) == "STEP_SUCCESS"
+    assert _STEP.search("RUN_START - Started execution of run") is None
+    run = ("... - 7252 - RUN_FAILURE - Execution of run for \"__ASSET_JOB\" failed. "
+           "Steps failed: ['raw_episodes', 'canonical_episodes'].")
+    assert failed_steps(run) == ["raw_episodes", "canonical_episodes"]
+    assert failed_steps("RUN_FAILURE - Execution of run failed. An exception was thrown") == []
 
 
 @pytest.mark.slow
