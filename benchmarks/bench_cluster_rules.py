@@ -26,7 +26,7 @@ from dedupe_synth import EEF_FIELD_MAP, planted_grasps
 
 from finevla_pipeline.config import DTWSpec
 from finevla_pipeline.dedupe.cluster import ClusterSpec, cluster_matrix
-from finevla_pipeline.dedupe.matrices import compute_task_matrices
+from finevla_pipeline.dedupe.pipeline import compute_task_matrices
 
 RULES = {"paper": ClusterSpec(cut="paper"), "nested": ClusterSpec()}
 
@@ -47,7 +47,7 @@ def planted_rows(seeds: int) -> list[dict]:
 
 
 def sim_rows(data_root: Path, source: str) -> list[dict]:
-    from finevla_pipeline.dedupe.matrices import read_matrices
+    from finevla_pipeline.dedupe.pipeline import read_matrices
     from finevla_policy.sim.recording import read_ground_truth
     gt = read_ground_truth(data_root / "raw" / source / "dataset")
     truth = {int(r["episode_index"]): f"{r['variant']}|{r['retry']}"

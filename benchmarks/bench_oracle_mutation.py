@@ -21,7 +21,7 @@ import polars as pl
 from finevla_pipeline.config import load_config
 from finevla_pipeline.review import oracle
 from finevla_pipeline.review.gate import member_drafts_path
-from finevla_pipeline.review.service import dataset_dir
+from finevla_pipeline.review.pipeline import dataset_dir
 from finevla_pipeline.storage import DataRoot
 
 FLIPS = {"left": "right", "right": "left", "red": "blue", "blue": "red",

@@ -28,8 +28,8 @@ from finevla_pipeline.config import load_config
 from finevla_pipeline.review import oracle
 from finevla_pipeline.review.gate import source_gate
 from finevla_pipeline.review.label_facts import label_accuracy
+from finevla_pipeline.review.pipeline import dataset_dir
 from finevla_pipeline.review.propagate import GateResult, propagate
-from finevla_pipeline.review.service import dataset_dir
 from finevla_pipeline.storage import episode_id
 from finevla_policy.sim.recording import load_ground_truth
 

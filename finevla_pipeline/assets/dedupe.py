@@ -19,7 +19,7 @@ import polars as pl
 
 from finevla_pipeline.assets.common import FineVLAResource, md_preview, source_partitions, timed
 from finevla_pipeline.config import Config, SourceConfig
-from finevla_pipeline.dedupe.matrices import (
+from finevla_pipeline.dedupe.pipeline import (
     cluster_tasks,
     compute_task_matrices,
     read_matrices,

@@ -14,7 +14,7 @@ from finevla_pipeline.assets.common import (
     source_partitions,
     timed,
 )
-from finevla_pipeline.review import service
+from finevla_pipeline.review import pipeline as review_pipeline
 from finevla_pipeline.storage import DataRoot, atomic_dir, write_parquet
 
 # upstream assets of the annotation and dedupe stages (drafts/<s>.parquet, clusters/<s>.parquet)
@@ -28,8 +28,8 @@ def review_queue(context: dg.AssetExecutionContext, finevla: FineVLAResource
                  ) -> dg.MaterializeResult:
     cfg = finevla.config()
     src = cfg.source(context.partition_key)
-    with service.store_session(cfg) as store, timed() as t:
-        report = service.import_source(store, cfg, src)
+    with review_pipeline.store_session(cfg) as store, timed() as t:
+        report = review_pipeline.import_source(store, cfg, src)
         progress = store.progress(src.name)
     return dg.MaterializeResult(metadata={
         "import": dg.MetadataValue.json(report), **{k: int(v) for k, v in progress.items()},
@@ -51,8 +51,8 @@ def verified_annotations(context: dg.AssetExecutionContext, finevla: FineVLAReso
                          ) -> dg.MaterializeResult:
     cfg = finevla.config()
     src = cfg.source(context.partition_key)
-    with service.store_session(cfg) as store, timed() as t:
-        df, gate_info = service.build_verified_report(store, cfg, src)
+    with review_pipeline.store_session(cfg) as store, timed() as t:
+        df, gate_info = review_pipeline.build_verified_report(store, cfg, src)
         path = write_parquet(df, DataRoot(cfg.root).verified(src.name))
     accuracy, check = label_accuracy_and_check(cfg, src, df)
     return dg.MaterializeResult(metadata={
@@ -75,7 +75,7 @@ def label_accuracy_and_check(cfg, src, df) -> tuple[dict, dg.AssetCheckResult]:
     from finevla_pipeline.review.label_facts import label_accuracy
     from finevla_policy.sim.recording import ground_truth_path, load_ground_truth
 
-    ddir = service.dataset_dir(cfg, src)
+    ddir = review_pipeline.dataset_dir(cfg, src)
     if src.format != "maniskill" or not ground_truth_path(ddir).is_file():
         return {"note": "no ground truth for this source"}, dg.AssetCheckResult(
             check_name=LABEL_CHECK, passed=True, metadata={"note": "no ground truth"})
@@ -112,9 +112,9 @@ def fg_lerobot_dataset(context: dg.AssetExecutionContext, finevla: FineVLAResour
         raise FileNotFoundError(f"{vpath}: not found; materialize verified_annotations for "
                                 f"partition {src.name!r} first")
     verified = pl.read_parquet(vpath)
-    out = service.export_dir(cfg, src.name)
+    out = review_pipeline.export_dir(cfg, src.name)
     with timed() as t, atomic_dir(out) as tmp:
-        counts = export_fg(service.dataset_dir(cfg, src), verified, tmp / "lerobot",
+        counts = export_fg(review_pipeline.dataset_dir(cfg, src), verified, tmp / "lerobot",
                            repo_id=f"finevla/{src.name}_fg", instruction=config.instruction)
     return dg.MaterializeResult(metadata={"path": dg.MetadataValue.path(str(out / "lerobot")),
                                           "seconds": t["seconds"],
@@ -129,7 +129,7 @@ def fg_lerobot_dataset(context: dg.AssetExecutionContext, finevla: FineVLAResour
 def review_verdicts_sensor(context: dg.SensorEvaluationContext, finevla: FineVLAResource
                            ) -> dg.SensorResult:
     cfg = finevla.config()
-    with service.store_session(cfg) as store:
+    with review_pipeline.store_session(cfg) as store:
         marks = store.verdict_marks()
     return sensor_result(marks, context.cursor, source_partitions.get_partition_keys())
 

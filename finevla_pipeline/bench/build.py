@@ -81,7 +81,7 @@ def candidates(cfg: Config, src: SourceConfig) -> pl.DataFrame:
 
 
 def _video(cfg: Config, src: SourceConfig) -> tuple[str, dict[str, dict[str, Any]]]:
-    from finevla_pipeline.review.service import dataset_dir
+    from finevla_pipeline.review.pipeline import dataset_dir
 
     root = DataRoot(cfg.root)
     ddir = str(dataset_dir(cfg, src))

@@ -64,11 +64,11 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as err:
         print(f"finevla review: {err}", file=sys.stderr)
         return 2
-    from finevla_pipeline.review import service
+    from finevla_pipeline.review import pipeline as review_pipeline
 
-    store = service.open_store(cfg, args.db)
+    store = review_pipeline.open_store(cfg, args.db)
     try:
-        return _run(args, cfg, store, service)
+        return _run(args, cfg, store, review_pipeline)
     except (ValueError, KeyError, FileNotFoundError) as err:
         print(f"finevla review {args.cmd}: {err}", file=sys.stderr)
         return 1
@@ -76,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
         store.dispose()
 
 
-def _run(args: argparse.Namespace, cfg, store, service) -> int:
+def _run(args: argparse.Namespace, cfg, store, review_pipeline) -> int:
     if args.cmd == "add-reviewer":
         from finevla_pipeline.review.security import add_reviewer
 
@@ -98,7 +98,7 @@ def _run(args: argparse.Namespace, cfg, store, service) -> int:
     if args.cmd == "import":
         names = args.sources or [s.name for s in cfg.sources]
         for name in names:
-            print(name, service.import_source(store, cfg, cfg.source(name)))
+            print(name, review_pipeline.import_source(store, cfg, cfg.source(name)))
         return 0
     if args.cmd == "status":
         import json
@@ -111,9 +111,9 @@ def _run(args: argparse.Namespace, cfg, store, service) -> int:
         from finevla_pipeline.review.export import export_fg_atomic
 
         src = cfg.source(args.source)
-        out = Path(args.out) if args.out else service.export_dir(cfg, src.name) / "lerobot"
-        counts = export_fg_atomic(service.dataset_dir(cfg, src),
-                                  service.build_verified(store, cfg, src), out,
+        out = Path(args.out) if args.out else review_pipeline.export_dir(cfg, src.name) / "lerobot"
+        counts = export_fg_atomic(review_pipeline.dataset_dir(cfg, src),
+                                  review_pipeline.build_verified(store, cfg, src), out,
                                   repo_id=f"finevla/{src.name}_fg",
                                   instruction=args.instruction)
         print(f"wrote {out}: {counts}")

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from finevla_pipeline.cli_config import main
+from finevla_pipeline.cli.config import main
 from finevla_pipeline.sources.synthetic import SyntheticSpec, default_field_map, write_dataset
 
 

@@ -10,7 +10,7 @@ from sklearn.metrics import adjusted_rand_score
 
 from finevla_pipeline.config import DTWSpec
 from finevla_pipeline.dedupe.cluster import ClusterSpec, choose_cut, cluster_matrix
-from finevla_pipeline.dedupe.matrices import cluster_tasks, compute_task_matrices
+from finevla_pipeline.dedupe.pipeline import cluster_tasks, compute_task_matrices
 from finevla_pipeline.dedupe.representatives import member_table, n_representatives, quality_scores
 from finevla_pipeline.dedupe.sequences import task_id, task_sequences
 

@@ -18,7 +18,7 @@ from finevla_pipeline.assets.common import FineVLAResource
 from finevla_pipeline.assets.dedupe import dtw_distances, representatives, trajectory_clusters
 from finevla_pipeline.config import DTWSpec, Thresholds
 from finevla_pipeline.dedupe.consistency import consistency_gate
-from finevla_pipeline.dedupe.matrices import cluster_tasks, compute_task_matrices, read_matrix
+from finevla_pipeline.dedupe.pipeline import cluster_tasks, compute_task_matrices, read_matrix
 from finevla_pipeline.storage import DataRoot, write_parquet
 
 REPO = Path(__file__).resolve().parents[2]

@@ -93,11 +93,11 @@ def _mixture_inputs(cfg, store) -> None:
     (this dataset's 2-D state fits no canonical field map)."""
     import polars as pl
 
-    from finevla_pipeline.review import service
+    from finevla_pipeline.review import pipeline as review_pipeline
     from finevla_pipeline.storage import DataRoot, write_parquet
 
     root = DataRoot(cfg.root)
-    write_parquet(service.build_verified(store, cfg, cfg.source("g1")), root.verified("g1"))
+    write_parquet(review_pipeline.build_verified(store, cfg, cfg.source("g1")), root.verified("g1"))
     n = 4
     write_parquet(pl.DataFrame({"episode_id": [f"g1/{i}" for i in range(n)],
                                 "kept": [True] * n, "reason": [None] * n},

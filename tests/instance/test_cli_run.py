@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from finevla_pipeline.cli_run import _STEP, failed_steps, useful_line
+from finevla_pipeline.cli.run import _STEP, failed_steps, useful_line
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -10,7 +10,7 @@ from test_review_verified import _approve_g1
 
 from finevla_pipeline.assets.common import FineVLAResource
 from finevla_pipeline.assets.review import fg_lerobot_dataset, review_queue, verified_annotations
-from finevla_pipeline.review import service
+from finevla_pipeline.review import pipeline as review_pipeline
 from finevla_pipeline.review.export import export_fg, task_text
 from finevla_pipeline.review.importer import import_drafts
 
@@ -36,7 +36,7 @@ def test_export_instruction_both_and_invalid(env, tmp_path) -> None:
     store = env.store()
     import_drafts(store, env.root, "g1")
     _approve_g1(store)
-    verified = service.build_verified(store, env.cfg, env.cfg.source("g1"))
+    verified = review_pipeline.build_verified(store, env.cfg, env.cfg.source("g1"))
     with pytest.raises(ValueError, match="instruction must be one of"):
         export_fg(env.dataset_dir, verified, tmp_path / "bad", repo_id="finevla/g1_fg",
                   instruction="steps")
@@ -71,6 +71,6 @@ def test_asset_config_instruction_fg(env, dagster_home) -> None:
     assert out.success
     mat = out.asset_materializations_for_node("fg_lerobot_dataset")[0]
     assert mat.metadata["instruction"].value == "fg"
-    ds = _load(service.export_dir(env.cfg, "g1") / "lerobot")
+    ds = _load(review_pipeline.export_dir(env.cfg, "g1") / "lerobot")
     assert ds[0]["task"] == ds[0]["fg_instruction"] != "" and ds[0]["raw_task"] == RAW
     assert ds[3 * 20]["task"] == RAW  # unlabelled member keeps the original task

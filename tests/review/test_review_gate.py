@@ -13,7 +13,8 @@ from gt_scenes import scenes
 
 from finevla_pipeline.assets.common import FineVLAResource
 from finevla_pipeline.assets.review import review_queue, verified_annotations
-from finevla_pipeline.review import oracle, service
+from finevla_pipeline.review import oracle
+from finevla_pipeline.review import pipeline as review_pipeline
 from finevla_pipeline.review.dimensions import DIMENSION_KEYS
 from finevla_pipeline.review.importer import import_drafts
 from finevla_pipeline.review.label_facts import (
@@ -43,7 +44,7 @@ def test_member_whose_arm_differs_is_refused_and_queued(env) -> None:
     rep = {it.episode_id: it for it in store.queue(source="g1")}["g1/0"]
     assert store.decide(rep.id, "alice", "approve", base_version=1, steps=None,
                         verdicts=ALL_PASS).ok
-    df, info = service.build_verified_report(store, env.cfg, env.cfg.source("g1"))
+    df, info = review_pipeline.build_verified_report(store, env.cfg, env.cfg.source("g1"))
     assert df.filter(pl.col("provenance") == "propagated")["episode_id"].to_list() == ["g1/2"]
     assert info["refused_members"] == 1
     assert info["refused_reasons"][0].startswith("g1/3: signals differ")
@@ -52,7 +53,7 @@ def test_member_whose_arm_differs_is_refused_and_queued(env) -> None:
     item = {it.episode_id: it for it in store.queue(source="g1")}["g1/3"]
     assert item.status == "pending" and not item.is_representative
     assert "right arm" in " ".join(item.draft_steps.values()).lower()
-    assert service.build_verified_report(store, env.cfg, env.cfg.source("g1"))[1][
+    assert review_pipeline.build_verified_report(store, env.cfg, env.cfg.source("g1"))[1][
         "member_items"]["queued"] == 0  # idempotent: the item exists already
 
 

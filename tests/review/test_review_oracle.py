@@ -12,7 +12,8 @@ import re
 import polars as pl
 import pytest
 
-from finevla_pipeline.review import oracle, service
+from finevla_pipeline.review import oracle
+from finevla_pipeline.review import pipeline as review_pipeline
 from finevla_pipeline.review.importer import import_drafts
 
 FPS = 10
@@ -289,7 +290,7 @@ def test_oracle_in_the_store_approves_or_corrects_and_refuses_real_sources(env) 
     rows = [gt_row(spec=spec, episode_index=i) for i in range(4)]
     pl.DataFrame(rows).write_parquet(sim_dir / oracle.GROUND_TRUTH_FILE)
     store = env.store()
-    report = service.import_source(store, env.cfg, env.cfg.source("sim"))
+    report = review_pipeline.import_source(store, env.cfg, env.cfg.source("sim"))
     assert report["inserted"] == 3
     assert report["oracle"]["approved"] == 1 and report["oracle"]["corrected"] == 2
     items = {it.episode_id: it for it in store.queue(source="sim", status=None)}
@@ -311,7 +312,7 @@ def test_oracle_in_the_store_approves_or_corrects_and_refuses_real_sources(env) 
     import_drafts(store, env.root, "g1")
     with pytest.raises(oracle.OracleError, match="simulated"):
         oracle.review_source(store, "g1", "lerobot", env.dataset_dir)
-    assert service.import_source(store, env.cfg, env.cfg.source("g1")).get("oracle") is None
+    assert review_pipeline.import_source(store, env.cfg, env.cfg.source("g1")).get("oracle") is None
     assert {it.status for it in store.queue(source="g1", status=None)} == {"pending"}
     assert all(it.reviewer != oracle.ORACLE for it in store.queue(source="g1", status=None))
 
@@ -322,7 +323,7 @@ def test_episodes_without_structured_facts_are_left_pending(env) -> None:
     pl.DataFrame({"episode_index": [0, 1, 2, 3], "steps": [bare] * 4}).write_parquet(
         sim_dir / oracle.GROUND_TRUTH_FILE)
     store = env.store()
-    report = service.import_source(store, env.cfg, env.cfg.source("sim"))
+    report = review_pipeline.import_source(store, env.cfg, env.cfg.source("sim"))
     assert report["oracle"]["no_truth"] == 3 and report["oracle"]["approved"] == 0
     assert {it.status for it in store.queue(source="sim", status=None)} == {"pending"}
 

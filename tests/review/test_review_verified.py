@@ -16,7 +16,7 @@ from finevla_pipeline.assets.review import (
     sensor_result,
     verified_annotations,
 )
-from finevla_pipeline.review import service
+from finevla_pipeline.review import pipeline as review_pipeline
 from finevla_pipeline.review.dimensions import DIMENSION_KEYS
 from finevla_pipeline.review.importer import import_drafts
 
@@ -103,7 +103,7 @@ def test_export_is_a_loadable_lerobot_dataset(env, tmp_path) -> None:
     store = env.store()
     import_drafts(store, env.root, "g1")
     _approve_g1(store)
-    verified = service.build_verified(store, env.cfg, env.cfg.source("g1"))
+    verified = review_pipeline.build_verified(store, env.cfg, env.cfg.source("g1"))
     out = tmp_path / "export"
     counts = export_fg(env.dataset_dir, verified, out, repo_id="finevla/g1_fg")
     assert counts["labelled_episodes"] == 2 and counts["episodes"] == 4

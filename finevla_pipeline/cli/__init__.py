@@ -7,8 +7,8 @@ import sys
 
 # subcommand -> (module with ``main(argv) -> int``, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "config": ("finevla_pipeline.cli_config", "validate and show the pipeline config"),
-    "run": ("finevla_pipeline.cli_run", "materialize a partition (full log kept, failing line last)"),
+    "config": ("finevla_pipeline.cli.config", "validate and show the pipeline config"),
+    "run": ("finevla_pipeline.cli.run", "materialize a partition (full log kept, failing line last)"),
     "sources": ("finevla_pipeline.sources.inspect", "inspect a dataset, ROS 2 bag or HDF5 file"),
     "sim": ("finevla_policy.sim.cli", "generate and render ManiSkill steerability demos"),
     "review": ("finevla_pipeline.review.cli", "reviewer accounts and the review web app"),
@@ -16,7 +16,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("finevla_pipeline.bench.cli", "RoboFine-Bench: build items, predict, score"),
     "mixtures": ("finevla_pipeline.mixtures.cli",
                  "FG:Raw training mixtures: build, show, export (LeRobot v3.0)"),
-    "train": ("finevla_pipeline.train_cli", "train a steerable policy on a training mixture"),
+    "train": ("finevla_pipeline.cli.train", "train a steerable policy on a training mixture"),
     "report": ("finevla_pipeline.report.cli", "build the pipeline report, serve it on 127.0.0.1"),
 }
 
