@@ -12,6 +12,18 @@ variant, ``label_facts.label_accuracy``) and coverage (members labelled / member
 
     .venv/bin/python benchmarks/bench_propagation_gate.py --config /tmp/x/finevla.yaml \\
         --source sim --seeds 10 [--json out.json]
+
+``--suite`` instead measures the real thing on a **generated suite**: per seed, a small
+state-only ``sim`` (five tasks) and ``sim_bimanual`` (Arm) source, retries included, run
+through the real per-source stages in process (``dg.materialize`` of the main job's assets
+but the export: generation, canonical, DTW, clusters, representatives, signal drafts,
+review queue with the sim oracle, verified with the facts gate). Reported per seed and
+source: propagated labels, how many contradict the member's ground truth, how many went
+to a member of another variant or retry, coverage, and representatives approved as written
+(``label_facts.propagation_outcome``):
+
+    .venv/bin/python benchmarks/bench_propagation_gate.py --suite 10 --work /tmp/x/suite \\
+        [--episodes-per-variant 4] [--retry-rate 0.25] [--json out.json]
 """
 
 from __future__ import annotations
@@ -86,13 +98,144 @@ def run_seed(seed: int, truths, source: str, gate) -> dict:
     return out
 
 
+# --------------------------------------------------------------------------- generated suite
+SUITE_SOURCES = {
+    "sim": ("maniskill_panda_eef", ["FineVLA-Color-v1", "FineVLA-Approach-v1",
+                                    "FineVLA-Rotate-v1", "FineVLA-Stack-v1", "FineVLA-Pose-v1"]),
+    "sim_bimanual": ("maniskill_two_panda_eef", ["FineVLA-Arm-v1"]),
+}
+SUITE_ASSETS = ("raw_episodes", "canonical_episodes", "dtw_distances", "trajectory_clusters",
+                "representatives", "annotation_drafts", "review_queue", "verified_annotations")
+
+
+def suite_config(work: Path, seed: int, per_variant: int, retry_rate: float) -> Path:
+    """One seed's finevla.yaml: both sim sources, state only (no cameras), retries on."""
+    import yaml
+
+    d = work / f"seed{seed}"
+    d.mkdir(parents=True, exist_ok=True)
+    sources = [{"name": n, "format": "maniskill", "preset": preset,
+                "sim": {"tasks": tasks, "episodes_per_variant": per_variant, "seed": seed,
+                        "cameras": [], "options": {"retry_rate": retry_rate}}}
+               for n, (preset, tasks) in SUITE_SOURCES.items()]
+    path = d / "finevla.yaml"
+    path.write_text(yaml.safe_dump({"data_root": str(d / "data"), "sources": sources}))
+    return path
+
+
+def run_stages(cfg_path: Path, source: str) -> float:
+    """The main job's stages but the export, in process, for one source partition."""
+    import time
+
+    import dagster as dg
+
+    from finevla_pipeline.assets.common import FineVLAResource
+    from finevla_pipeline.definitions import defs
+
+    t0 = time.perf_counter()
+    res = dg.materialize(list(defs.assets), selection=dg.AssetSelection.assets(*SUITE_ASSETS),
+                         partition_key=source, instance=dg.DagsterInstance.ephemeral(),
+                         resources={"finevla": FineVLAResource(config_path=str(cfg_path))},
+                         raise_on_error=True)
+    if not res.success:
+        raise RuntimeError(f"{cfg_path}: the stages of {source!r} failed")
+    return time.perf_counter() - t0
+
+
+def suite_seed(cfg_path: Path, source: str) -> dict:
+    from finevla_pipeline.review.label_facts import propagation_outcome
+    from finevla_pipeline.storage import DataRoot
+
+    seconds = run_stages(cfg_path, source)
+    cfg = load_config(cfg_path)
+    root = DataRoot(cfg.root)
+    truths = load_ground_truth(dataset_dir(cfg, cfg.source(source)))
+    out = propagation_outcome(pl.read_parquet(root.verified(source)).to_dicts(),
+                              pl.read_parquet(root.clusters(source)).to_dicts(), truths)
+    return {"source": source, "seconds": round(seconds, 1), **out}
+
+
+SUM_KEYS = ("episodes", "clusters", "representatives", "members", "propagated",
+            "contradicting", "other_variant_or_retry", "reps_reviewed",
+            "reps_approved_as_written", "members_reviewed", "members_approved_as_written")
+
+
+def suite_line(r: dict) -> str:
+    return (f"{r.get('seed', 'total')!s:>5} {r['source']:<13} {r['episodes']:>4} ep "
+            f"{r['clusters']:>3} cl {r['members']:>4} mem | propagated {r['propagated']:>4}, "
+            f"contradicting {r['contradicting']}, other variant/retry "
+            f"{r['other_variant_or_retry']}, coverage {r['coverage']} | reps approved as "
+            f"written {r['reps_approved_as_written']}/{r['reps_reviewed']}, members "
+            f"{r['members_approved_as_written']}/{r['members_reviewed']}")
+
+
+def suite_totals(rows: list[dict]) -> list[dict]:
+    """Per source and over all: the sums, coverage recomputed from them (printed)."""
+    totals = []
+    for source in [*SUITE_SOURCES, None]:
+        sel = [r for r in rows if source is None or r["source"] == source]
+        t = {k: sum(r[k] for r in sel) for k in SUM_KEYS}
+        t["coverage"] = round(t["propagated"] / t["members"], 3) if t["members"] else None
+        totals.append({"source": source or "all", "seeds": len({r["seed"] for r in sel}), **t})
+        print(suite_line(totals[-1]))
+    return totals
+
+
+def run_suite(seeds: range, work: Path, per_variant: int, retry_rate: float,
+              json_path: Path | None) -> int:
+    import os
+
+    work = work.resolve()
+    first = suite_config(work, seeds[0], per_variant, retry_rate)
+    os.environ.setdefault("FINEVLA_CONFIG", str(first))  # the partitions: both sources
+    rows: list[dict] = []
+    meta = {"per_variant": per_variant, "retry_rate": retry_rate}
+    for seed in seeds:
+        cfg_path = suite_config(work, seed, per_variant, retry_rate)
+        for source in SUITE_SOURCES:
+            rows.append({"seed": seed, **suite_seed(cfg_path, source)})
+            print(suite_line(rows[-1]), flush=True)
+            if json_path:
+                json_path.write_text(json.dumps({**meta, "rows": rows}, indent=1))
+    totals = suite_totals(rows)
+    if json_path:
+        json_path.write_text(json.dumps({**meta, "rows": rows, "totals": totals}, indent=1))
+    return 1 if totals[-1]["contradicting"] else 0
+
+
+def merge_suites(paths: list[Path]) -> int:
+    """The per-seed table and totals of several suite runs' JSON (e.g. seed ranges run side
+    by side)."""
+    rows = sorted((r for p in paths for r in json.loads(p.read_text())["rows"]),
+                  key=lambda r: (r["seed"], r["source"]))
+    for r in rows:
+        print(suite_line(r))
+    return 1 if suite_totals(rows)[-1]["contradicting"] else 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--config", required=True)
+    ap.add_argument("--config", help="random-clusterings mode: a materialized sim source")
     ap.add_argument("--source", default="sim")
     ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--suite", type=int, metavar="N",
+                    help="generated-suite mode: N seeds (0..N-1) through the real stages")
+    ap.add_argument("--first-seed", type=int, default=0, help="suite mode: seeds start here")
+    ap.add_argument("--work", type=Path, help="suite mode: scratch root (one dir per seed)")
+    ap.add_argument("--merge", type=Path, nargs="+", help="print the table of suite JSONs")
+    ap.add_argument("--episodes-per-variant", type=int, default=4)
+    ap.add_argument("--retry-rate", type=float, default=0.25)
     ap.add_argument("--json", type=Path)
     a = ap.parse_args(argv)
+    if a.merge:
+        return merge_suites(a.merge)
+    if a.suite:
+        if a.work is None:
+            ap.error("--suite needs --work")
+        return run_suite(range(a.first_seed, a.first_seed + a.suite), a.work,
+                         a.episodes_per_variant, a.retry_rate, a.json)
+    if not a.config:
+        ap.error("--config is required (or --suite N --work DIR)")
     cfg = load_config(a.config)
     src = cfg.source(a.source)
     ddir = dataset_dir(cfg, src)

@@ -264,3 +264,40 @@ def label_accuracy(rows: list[dict[str, Any]], truths: dict[int, EpisodeTruth]
     for a in acc.values():
         a["share"] = round(a["matching"] / a["labels"], 4) if a["labels"] else None
     return acc, bad_propagated
+
+
+# --------------------------------------------------------------------------- one source's outcome
+
+
+def propagation_outcome(verified: list[dict[str, Any]], clusters: list[dict[str, Any]],
+                        truths: dict[int, EpisodeTruth], oracle: str = "sim-oracle"
+                        ) -> dict[str, Any]:
+    """What propagation and the sim oracle did on one source, against its ground truth:
+    propagated labels, those naming a factor the member's GT contradicts, those given to a
+    member of another variant or retry than its representative (named or not), coverage
+    (propagated / cluster members) and representatives approved as written by ``oracle``."""
+    reps = {str(c["episode_id"]) for c in clusters if c["is_representative"]}
+    members = len(clusters) - len(reps)
+    prop = [r for r in verified if r["provenance"] == "propagated"]
+    _, bad = label_accuracy(prop, truths)
+    by_id = {t.episode_id: t for t in truths.values()}
+
+    def key(eid: Any) -> tuple | None:
+        t = by_id.get(str(eid))
+        return None if t is None else (t.variant, bool(t.retry))
+
+    other = [r["episode_id"] for r in prop
+             if key(r["episode_id"]) != key(r["representative_episode_id"])]
+    own = [r for r in verified if r["provenance"] == "verified" and r["reviewer"] == oracle]
+    rep_rows = [r for r in own if str(r["episode_id"]) in reps]
+    mem_rows = [r for r in own if str(r["episode_id"]) not in reps]
+    return {"episodes": len(truths), "clusters": len({c["cluster"] for c in clusters}),
+            "representatives": len(reps), "members": members,
+            "propagated": len(prop), "contradicting": len(bad),
+            "other_variant_or_retry": len(other),
+            "coverage": round(len(prop) / members, 3) if members else None,
+            "reps_reviewed": len(rep_rows),
+            "reps_approved_as_written": sum(r["decision"] == "approved" for r in rep_rows),
+            "members_reviewed": len(mem_rows),
+            "members_approved_as_written": sum(r["decision"] == "approved" for r in mem_rows),
+            "examples": bad[:5] + [f"{e}: other variant/retry" for e in other[:5]]}

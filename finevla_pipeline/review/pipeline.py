@@ -43,11 +43,16 @@ def dataset_dir(cfg: Config, src: SourceConfig) -> Path:
 
 
 def import_source(store: ReviewStore, cfg: Config, src: SourceConfig) -> dict[str, Any]:
-    """Import the source's drafts; for a simulated source, let the sim oracle review them."""
+    """Import the source's drafts; for a simulated source, let the sim oracle review them
+    (its decisions of another oracle version are reopened first, so they get the current
+    draft and are reviewed again)."""
+    sim = src.format == "maniskill"
+    reopened = oracle.reopen_stale(store, src.name) if sim else 0
     rep: ImportReport = import_drafts(store, DataRoot(cfg.root), src.name)
     out: dict[str, Any] = rep.as_dict()
-    if src.format == "maniskill":
+    if sim:
         orc = oracle.review_source(store, src.name, src.format, dataset_dir(cfg, src))
+        orc.reopened += reopened
         out["oracle"] = orc.__dict__
     return out
 

@@ -85,6 +85,9 @@ class Item(Base):
     decision: Mapped[str | None] = mapped_column(String(16), default=None)
     note: Mapped[str | None] = mapped_column(Text, default=None)
     reviewer: Mapped[str | None] = mapped_column(String(64), default=None)
+    # the deciding reviewer's own version (an automatic reviewer's, e.g. the sim oracle's,
+    # so it can re-review its decisions when it changes); None for people
+    reviewer_version: Mapped[str | None] = mapped_column(String(64), default=None)
     decided_at: Mapped[dt.datetime | None] = mapped_column(DateTime, default=None)
     edit_distance: Mapped[int | None] = mapped_column(Integer, default=None)
     imported_at: Mapped[dt.datetime] = mapped_column(DateTime, default=utcnow)
@@ -120,6 +123,7 @@ class Review(Base):
     note: Mapped[str] = mapped_column(Text, default="")
     base_version: Mapped[int] = mapped_column(Integer)
     outcome: Mapped[str] = mapped_column(String(16))  # accepted | conflict | lease_held
+    reviewer_version: Mapped[str | None] = mapped_column(String(64), default=None)
     created_at: Mapped[dt.datetime] = mapped_column(DateTime, default=utcnow)
 
 
@@ -184,6 +188,7 @@ class ReviewStore:
         self.engine = make_engine(url_or_path)
         self.lease = dt.timedelta(minutes=lease_minutes)
         Base.metadata.create_all(self.engine)
+        _add_missing_columns(self.engine)
         self._sessions = sessionmaker(self.engine, expire_on_commit=False)
 
     @classmethod
@@ -346,8 +351,9 @@ class ReviewStore:
     # -- verdicts ----------------------------------------------------------------------
     def decide(self, item_id: int, reviewer: str, action: str, *, base_version: int,
                steps: dict[str, str] | list[str] | None, verdicts: dict[str, str],
-               note: str = "") -> DecisionResult:
-        """Record a verdict. ``action``: approve | correct | reject.
+               note: str = "", reviewer_version: str | None = None) -> DecisionResult:
+        """Record a verdict. ``action``: approve | correct | reject. ``reviewer_version``:
+        an automatic reviewer's own version, recorded on the decision.
 
         Refused (and still recorded as a review + audit entry, nothing lost) when the item's
         version moved on since ``base_version`` or another reviewer holds the lease; refused
@@ -375,6 +381,7 @@ class ReviewStore:
                         final_steps_json=None if final is None else json.dumps(final),
                         verdicts_json=json.dumps(verdicts), note=note or None,
                         reviewer=reviewer, decided_at=now, edit_distance=dist,
+                        reviewer_version=reviewer_version,
                         lease_owner=None, lease_expires=None))
             won = res.rowcount == 1
             cur = s.get(Item, item_id)
@@ -392,13 +399,52 @@ class ReviewStore:
             s.add(Review(item_id=item_id, source=it.source, reviewer=reviewer, decision=decision,
                          steps_json=json.dumps(final if final is not None else it.draft_steps),
                          verdicts_json=json.dumps(verdicts), note=note,
-                         base_version=base_version, outcome=outcome))
+                         base_version=base_version, outcome=outcome,
+                         reviewer_version=reviewer_version))
             self.audit(s, reviewer, "decision" if won else "decision_refused", source=it.source,
                        item_id=item_id, decision=decision, outcome=outcome,
                        base_version=base_version, verdicts=verdicts, edit_distance=dist,
                        note=note, steps=final)
             s.commit()
             return DecisionResult(won, outcome, why, cur)
+
+    def reopen(self, item_id: int, reviewer: str, *, base_version: int, reason: str) -> bool:
+        """Put ``reviewer``'s own decision on the item back to pending (a new version), for
+        ``reviewer`` to decide again. One conditional UPDATE: an item decided by anyone
+        else, or changed since ``base_version``, is left alone (False). The decision stays
+        in ``reviews`` and the audit log."""
+        with self.session() as s:
+            res = s.execute(
+                update(Item)
+                .where(Item.id == item_id, Item.version == base_version,
+                       Item.status != "pending", Item.reviewer == reviewer)
+                .values(status="pending", version=Item.version + 1, decision=None,
+                        final_steps_json=None, verdicts_json=None, note=None, reviewer=None,
+                        reviewer_version=None, decided_at=None, edit_distance=None,
+                        lease_owner=None, lease_expires=None))
+            if res.rowcount != 1:
+                s.rollback()
+                return False
+            it = s.get(Item, item_id)
+            self.audit(s, reviewer, "reopen", source=it.source if it else None,
+                       item_id=item_id, base_version=base_version, reason=reason)
+            s.commit()
+            return True
+
+
+def _add_missing_columns(engine: Engine) -> None:
+    """Columns added to the models after a store was created (``create_all`` makes new
+    tables only): added as nullable columns, so an existing store keeps working."""
+    from sqlalchemy import inspect, text
+
+    insp = inspect(engine)
+    for table in (Item.__table__, Review.__table__):
+        have = {c["name"] for c in insp.get_columns(table.name)}
+        with engine.begin() as conn:
+            for col in table.columns:
+                if col.name not in have and col.nullable:
+                    ddl = col.type.compile(dialect=engine.dialect)
+                    conn.execute(text(f"ALTER TABLE {table.name} ADD COLUMN {col.name} {ddl}"))
 
 
 @dataclass

@@ -24,7 +24,13 @@ the one-sentence ``fg_instruction``. The package, in the order a draft goes thro
 """
 
 from finevla_pipeline.review.oracle.alignment import Aligned, align, compatible
-from finevla_pipeline.review.oracle.common import ORACLE, TOL, OracleError, Tolerances
+from finevla_pipeline.review.oracle.common import (
+    ORACLE,
+    ORACLE_VERSION,
+    TOL,
+    OracleError,
+    Tolerances,
+)
 from finevla_pipeline.review.oracle.correction import (
     Correction,
     correct,
@@ -34,7 +40,12 @@ from finevla_pipeline.review.oracle.correction import (
 from finevla_pipeline.review.oracle.draft import DStep, draft_steps
 from finevla_pipeline.review.oracle.findings import Finding, Judgement
 from finevla_pipeline.review.oracle.judge import judge
-from finevla_pipeline.review.oracle.review import OracleReport, review_draft, review_source
+from finevla_pipeline.review.oracle.review import (
+    OracleReport,
+    reopen_stale,
+    review_draft,
+    review_source,
+)
 from finevla_pipeline.review.oracle.truth import (
     GROUND_TRUTH_FILE,
     GroundTruth,
@@ -44,8 +55,8 @@ from finevla_pipeline.review.oracle.truth import (
     truth_of,
 )
 
-__all__ = ["GROUND_TRUTH_FILE", "ORACLE", "TOL", "Aligned", "Correction", "DStep", "Finding",
+__all__ = ["GROUND_TRUTH_FILE", "ORACLE", "ORACLE_VERSION", "TOL", "Aligned", "Correction", "DStep", "Finding",
            "GTStep", "GroundTruth", "Judgement", "OracleError", "OracleReport", "Tolerances",
            "Truth", "align", "compatible", "correct", "draft_steps", "judge",
-           "render_gt_slots", "render_gt_step", "review_draft", "review_source",
+           "render_gt_slots", "render_gt_step", "reopen_stale", "review_draft", "review_source",
            "truth_from_row", "truth_of"]

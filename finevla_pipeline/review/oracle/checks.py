@@ -209,6 +209,31 @@ def check_translation(c: StepCtx) -> None:
         c.out.ok("motion_direction")
 
 
+def recorded_track(c: StepCtx):
+    """The recorded TCP poses (T, 7) over the step's span (the GT arm's), when the GT has
+    them, else None."""
+    tcp, p, span = c.truth.tcp, c.a.primary, c.d.span
+    if not tcp or p is None or span is None:
+        return None
+    arm = p.arm if p.arm in tcp else next(iter(tcp)) if len(tcp) == 1 else None
+    if arm is None:
+        return None
+    a, b = max(0, span[0]), min(len(tcp[arm]), span[1])
+    return tcp[arm][a:b] if b - a >= 2 else None
+
+
+def recorded_yaw(c: StepCtx) -> float | None:
+    """The recorded turn about the vertical over the step's span (degrees, + = ccw)."""
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    tr = recorded_track(c)
+    if tr is None:
+        return None
+    rv = (Rotation.from_quat(tr[-1, 3:7]) * Rotation.from_quat(tr[0, 3:7]).inv()).as_rotvec()
+    return float(np.degrees(rv[2]))
+
+
 def gt_yaw(c: StepCtx) -> float:
     own = c.a.owned or c.a.group
     return sum(g.yaw for g in own) if own else 0.0
@@ -237,12 +262,23 @@ def check_rotation(c: StepCtx, claim: tuple[str | None, str | None, float | None
         if not small and "rotate" in classes:
             if not gt_rot_step and "hallucinated_events" in c.out.clean_here(c.k):
                 c.fail("hallucinated_events", ": a rotation that does not happen")
+        elif not small and _recorded_turn_agrees(c, rdir):
+            # the GT splits the steps elsewhere (e.g. the tail of the approach's turn inside
+            # the draft's descent): the recorded TCP turns this way over the step's span
+            c.out.ok("motion_direction")
         elif not small:
             c.fail("motion_direction", f"rotates {rdir} by about {round(rdeg or 0)} degrees; "
                    "the ground truth has no rotation there")
     else:  # the GT turns the other way by at least gt_rotation_deg: wrong, however small
         c.fail("motion_direction", f"rotates {rdir}; the ground truth rotates {gdir} by about "
                f"{round(abs(yaw))} degrees")
+
+
+def _recorded_turn_agrees(c: StepCtx, rdir: str) -> bool:
+    yaw = recorded_yaw(c)
+    if yaw is None or abs(yaw) < c.tol.gt_rotation_deg:
+        return False
+    return rdir == ("counterclockwise" if yaw > 0 else "clockwise")
 
 
 def _gt_axes(c: StepCtx) -> dict[str, str]:

@@ -7,6 +7,11 @@ from dataclasses import dataclass
 from finevla_policy.vocab import APPROACH_MOVE, OPPOSITE
 
 ORACLE = "sim-oracle"
+# The oracle's version, recorded on each of its decisions. Bump it whenever what the oracle
+# judges, or how it corrects, changes: its decisions recorded under another version (or
+# none: stores older than the version field) are reopened and reviewed again; decisions by
+# people are never touched.
+ORACLE_VERSION = "2026-12-15.2"
 DEFAULT_FPS = 10.0
 
 COLOURS = ("red", "blue", "green", "yellow", "white", "black", "orange", "purple", "wood",
@@ -18,7 +23,7 @@ CONTACT_WORDS = ("top", "middle", "side", "sides", "bottom", "tip", "handle", "e
 KEY_CLASSES = ("grasp", "release", "lift", "place", "rotate")
 
 __all__ = ["APPROACH_MOVE", "COLOURS", "CONTACT_WORDS", "DEFAULT_FPS", "KEY_CLASSES",
-           "NOUNS", "NOUN_ALIASES", "OPPOSITE", "ORACLE", "TOL", "OracleError", "Tolerances"]
+           "NOUNS", "NOUN_ALIASES", "OPPOSITE", "ORACLE", "ORACLE_VERSION", "TOL", "OracleError", "Tolerances"]
 
 
 @dataclass(frozen=True)

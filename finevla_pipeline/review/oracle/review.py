@@ -9,7 +9,7 @@ from typing import Any
 
 from finevla_pipeline.annotate.schema import count_words
 from finevla_pipeline.review.dimensions import VerdictError
-from finevla_pipeline.review.oracle.common import ORACLE, OracleError
+from finevla_pipeline.review.oracle.common import ORACLE, ORACLE_VERSION, OracleError
 from finevla_pipeline.review.oracle.correction import Correction, correct
 from finevla_pipeline.review.oracle.findings import Judgement
 from finevla_pipeline.review.oracle.judge import judge
@@ -17,13 +17,14 @@ from finevla_pipeline.review.oracle.truth import GroundTruth, Truth
 from finevla_pipeline.review.security import ensure_bot
 from finevla_pipeline.review.store import Item, ReviewStore
 
-__all__ = ["OracleReport", "review_draft", "review_source"]
+__all__ = ["OracleReport", "reopen_stale", "review_draft", "review_source"]
 
 
 @dataclass
 class OracleReport:
     approved: int = 0
     corrected: int = 0
+    reopened: int = 0  # own decisions of another oracle version, reviewed again
     no_truth: int = 0
     refused: int = 0
     failed_dims: dict[str, int] = field(default_factory=dict)
@@ -57,10 +58,26 @@ def review_source(store: ReviewStore, source: str, source_format: str,
                           "reviews simulated (format: maniskill) sources only")
     gt = GroundTruth.load(dataset_dir)
     ensure_bot(store, ORACLE)
-    rep = OracleReport()
+    rep = OracleReport(reopened=reopen_stale(store, source))
     for it in store.queue(source=source, status="pending", limit=10**6):
         _review_one(store, it, gt, rep)
     return rep
+
+
+def reopen_stale(store: ReviewStore, source: str, version: str | None = None) -> int:
+    """Reopen the oracle's own decisions on ``source`` made by another oracle version (or
+    recorded without one), so they are reviewed again; people's decisions stay as they are
+    (``ReviewStore.reopen`` only reopens the named reviewer's). How many were reopened."""
+    version = version or ORACLE_VERSION
+    n = 0
+    for status in ("approved", "rejected"):
+        for it in store.decided(source, status):
+            if it.reviewer != ORACLE or it.reviewer_version == version:
+                continue
+            n += store.reopen(it.id, ORACLE, base_version=it.version,
+                              reason=f"sim oracle {version} re-reviews the decision of "
+                                     f"oracle version {it.reviewer_version or 'unrecorded'}")
+    return n
 
 
 def review_draft(steps: dict[str, str], slots: dict[str, Any] | None, truth: Truth
@@ -88,11 +105,12 @@ def _review_one(store: ReviewStore, it: Item, gt: GroundTruth, rep: OracleReport
             res = store.decide(it.id, ORACLE, "correct", base_version=lease.item.version,
                                steps=corr.steps, verdicts=j.verdicts,
                                note="sim ground truth differs on: " + ", ".join(j.failed)
-                               + ". " + "; ".join(corr.notes))
+                               + ". " + "; ".join(corr.notes), reviewer_version=ORACLE_VERSION)
         else:
             res = store.decide(it.id, ORACLE, "approve", base_version=lease.item.version,
                                steps=None, verdicts=j.verdicts,
-                               note="matches the sim ground truth on every dimension")
+                               note="matches the sim ground truth on every dimension",
+                               reviewer_version=ORACLE_VERSION)
     except VerdictError:
         store.release_lease(it.id, ORACLE)
         rep.refused += 1

@@ -22,7 +22,12 @@ import re
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from finevla_pipeline.review.oracle.checks import StepCtx, bad_directions, check_rotation
+from finevla_pipeline.review.oracle.checks import (
+    StepCtx,
+    bad_directions,
+    check_rotation,
+    recorded_track,
+)
 from finevla_pipeline.review.oracle.common import COLOURS, NOUN_ALIASES, NOUNS
 from finevla_pipeline.review.oracle.draft import DStep
 from finevla_pipeline.review.oracle.words import VALID_AXES, TextFacts, text_facts
@@ -45,14 +50,7 @@ MIN_RECORDED_DEG = 10.0  # a recorded turn against a claimed rotation: wrong abo
 
 def _track(c: StepCtx) -> np.ndarray | None:
     """The recorded TCP poses over the step's span (the GT arm's), when the GT has them."""
-    tcp, p, span = c.truth.tcp, c.a.primary, c.d.span
-    if not tcp or p is None or span is None:
-        return None
-    arm = p.arm if p.arm in tcp else next(iter(tcp)) if len(tcp) == 1 else None
-    if arm is None:
-        return None
-    a, b = max(0, span[0]), min(len(tcp[arm]), span[1])
-    return tcp[arm][a:b] if b - a >= 2 else None
+    return recorded_track(c)
 
 
 def recorded_against(c: StepCtx, dirs: tuple[str, ...]) -> list[str]:
