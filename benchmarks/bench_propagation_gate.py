@@ -142,22 +142,33 @@ def run_stages(cfg_path: Path, source: str) -> float:
     return time.perf_counter() - t0
 
 
-def suite_seed(cfg_path: Path, source: str) -> dict:
+def suite_seed(cfg_path: Path, source: str, run: bool = True) -> dict:
+    """One seed's source: the stages (unless ``run`` is False: outputs already there), then
+    what they did against the ground truth, and what distance alone would have spread."""
     from finevla_pipeline.review.label_facts import propagation_outcome
     from finevla_pipeline.storage import DataRoot
 
-    seconds = run_stages(cfg_path, source)
+    seconds = run_stages(cfg_path, source) if run else None
     cfg = load_config(cfg_path)
-    root = DataRoot(cfg.root)
-    truths = load_ground_truth(dataset_dir(cfg, cfg.source(source)))
-    out = propagation_outcome(pl.read_parquet(root.verified(source)).to_dicts(),
-                              pl.read_parquet(root.clusters(source)).to_dicts(), truths)
-    return {"source": source, "seconds": round(seconds, 1), **out}
+    src, root = cfg.source(source), DataRoot(cfg.root)
+    truths = load_ground_truth(dataset_dir(cfg, src))
+    verified = pl.read_parquet(root.verified(source)).to_dicts()
+    clusters = pl.read_parquet(root.clusters(source))
+    out = propagation_outcome(verified, clusters.to_dicts(), truths)
+    reps = set(clusters.filter(pl.col("is_representative"))["episode_id"].to_list())
+    rows = [r for r in verified if r["provenance"] == "verified" and r["episode_id"] in reps]
+    dist = propagate(rows, clusters, reps, src.propagate_max_distance,
+                     lambda r, m: GateResult(True, "distance only"))
+    _, bad = label_accuracy(dist.rows, truths)
+    return {"source": source, "seconds": None if seconds is None else round(seconds, 1),
+            **out, "distance_only_propagated": len(dist.rows),
+            "distance_only_contradicting": len(bad)}
 
 
 SUM_KEYS = ("episodes", "clusters", "representatives", "members", "propagated",
             "contradicting", "other_variant_or_retry", "reps_reviewed",
-            "reps_approved_as_written", "members_reviewed", "members_approved_as_written")
+            "reps_approved_as_written", "members_reviewed", "members_approved_as_written",
+            "distance_only_propagated", "distance_only_contradicting")
 
 
 def suite_line(r: dict) -> str:
@@ -166,7 +177,9 @@ def suite_line(r: dict) -> str:
             f"contradicting {r['contradicting']}, other variant/retry "
             f"{r['other_variant_or_retry']}, coverage {r['coverage']} | reps approved as "
             f"written {r['reps_approved_as_written']}/{r['reps_reviewed']}, members "
-            f"{r['members_approved_as_written']}/{r['members_reviewed']}")
+            f"{r['members_approved_as_written']}/{r['members_reviewed']} | distance only: "
+            f"{r.get('distance_only_contradicting', '?')}/"
+            f"{r.get('distance_only_propagated', '?')} wrong")
 
 
 def suite_totals(rows: list[dict]) -> list[dict]:
@@ -174,7 +187,7 @@ def suite_totals(rows: list[dict]) -> list[dict]:
     totals = []
     for source in [*SUITE_SOURCES, None]:
         sel = [r for r in rows if source is None or r["source"] == source]
-        t = {k: sum(r[k] for r in sel) for k in SUM_KEYS}
+        t = {k: sum(r.get(k, 0) for r in sel) for k in SUM_KEYS}
         t["coverage"] = round(t["propagated"] / t["members"], 3) if t["members"] else None
         totals.append({"source": source or "all", "seeds": len({r["seed"] for r in sel}), **t})
         print(suite_line(totals[-1]))
@@ -182,7 +195,7 @@ def suite_totals(rows: list[dict]) -> list[dict]:
 
 
 def run_suite(seeds: range, work: Path, per_variant: int, retry_rate: float,
-              json_path: Path | None) -> int:
+              json_path: Path | None, run: bool = True) -> int:
     import os
 
     work = work.resolve()
@@ -193,7 +206,7 @@ def run_suite(seeds: range, work: Path, per_variant: int, retry_rate: float,
     for seed in seeds:
         cfg_path = suite_config(work, seed, per_variant, retry_rate)
         for source in SUITE_SOURCES:
-            rows.append({"seed": seed, **suite_seed(cfg_path, source)})
+            rows.append({"seed": seed, **suite_seed(cfg_path, source, run)})
             print(suite_line(rows[-1]), flush=True)
             if json_path:
                 json_path.write_text(json.dumps({**meta, "rows": rows}, indent=1))
@@ -219,10 +232,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--source", default="sim")
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--suite", type=int, metavar="N",
-                    help="generated-suite mode: N seeds (0..N-1) through the real stages")
+                    help="generated-suite mode: N seeds (from --first-seed) through the "
+                         "real stages")
     ap.add_argument("--first-seed", type=int, default=0, help="suite mode: seeds start here")
     ap.add_argument("--work", type=Path, help="suite mode: scratch root (one dir per seed)")
     ap.add_argument("--merge", type=Path, nargs="+", help="print the table of suite JSONs")
+    ap.add_argument("--report-only", action="store_true",
+                    help="suite mode: recount the outputs already under --work, run nothing")
     ap.add_argument("--episodes-per-variant", type=int, default=4)
     ap.add_argument("--retry-rate", type=float, default=0.25)
     ap.add_argument("--json", type=Path)
@@ -233,7 +249,7 @@ def main(argv: list[str] | None = None) -> int:
         if a.work is None:
             ap.error("--suite needs --work")
         return run_suite(range(a.first_seed, a.first_seed + a.suite), a.work,
-                         a.episodes_per_variant, a.retry_rate, a.json)
+                         a.episodes_per_variant, a.retry_rate, a.json, not a.report_only)
     if not a.config:
         ap.error("--config is required (or --suite N --work DIR)")
     cfg = load_config(a.config)
