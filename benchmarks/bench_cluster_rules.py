@@ -1,14 +1,19 @@
-"""Cut rules side by side: the paper's single largest-relative-gap cut vs the nested cut.
+"""Cut rules side by side: the paper's single largest-relative-gap cut, the nested cut, and
+either one followed by the split by signal facts.
 
 Planted grasp strategies (tests/dedupe/dedupe_synth.py: top grasp, side grasp, 45 deg wrist
 yaw, and a failed-grasp retry; 10 demos each, object position, heights, yaw slop and speed
-varied per demo) over ``--seeds`` seeds, with and without exact duplicates, and optionally a
-generated sim source's DTW matrices against its ground truth (variant x retry):
+varied per demo) over ``--seeds`` seeds from ``--first-seed``, with and without exact
+duplicates (no facts: the synthetic tables carry no signal annotator input the gate reads),
+and optionally a generated sim data root's DTW matrices against its ground truth
+(variant x retry), with the members' signal facts read by the propagation gate:
 
-    .venv/bin/python benchmarks/bench_cluster_rules.py [--seeds 20] [--data-root DIR [--source sim]]
+    .venv/bin/python benchmarks/bench_cluster_rules.py [--seeds 20] [--first-seed 0] \\
+        [--config FINEVLA_YAML [--source sim --source sim_bimanual]]
 
-Prints the adjusted Rand index (mean and minimum over seeds) and k per rule. Not a timed
-test: it reports what each rule recovers on the same matrices.
+Prints the adjusted Rand index (mean and minimum over seeds) and k per rule, and for the
+sim the variant x retry combinations with >= 3 members that got no representative. Not a
+timed test: it reports what each rule recovers on the same matrices.
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ import argparse
 import sys
 from pathlib import Path
 
+import numpy as np
 from sklearn.metrics import adjusted_rand_score
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -26,16 +32,24 @@ from dedupe_synth import EEF_FIELD_MAP, planted_grasps
 
 from finevla_pipeline.config import DTWSpec
 from finevla_pipeline.dedupe.cluster import ClusterSpec, cluster_matrix
-from finevla_pipeline.dedupe.pipeline import compute_task_matrices
+from finevla_pipeline.dedupe.pipeline import FACTOR_NAMES, compute_task_matrices, fact_key
+from finevla_pipeline.dedupe.representatives import member_table
 
-RULES = {"paper": ClusterSpec(cut="paper"), "nested": ClusterSpec()}
+RULES = {"paper": ClusterSpec(cut="paper"), "nested": ClusterSpec(),
+         "nested (no min height)": ClusterSpec(nested_min_height=0.0)}
+# (cut, keys): keys None = DTW only, "facts" = the default key, "zone" = zone for every arm
+SIM_RULES = {"paper": (RULES["paper"], None), "nested": (RULES["nested"], None),
+             "paper + facts": (RULES["paper"], "facts"),
+             "nested + facts": (RULES["nested"], "facts"),
+             "nested + facts, no merge": (ClusterSpec(merge_uniform=False), "facts"),
+             "nested + facts, zone for every arm": (RULES["nested"], "zone")}
 
 
-def planted_rows(seeds: int) -> list[dict]:
+def planted_rows(seeds: int, first: int) -> list[dict]:
     rows = []
     for kinds in (("top", "side", "yaw"), ("top", "side", "yaw", "retry")):
         for dup in (0, 3):
-            for seed in range(seeds):
+            for seed in range(first, first + seeds):
                 fr, ep, truth = planted_grasps(per=10, kinds=kinds, seed=seed, duplicates=dup)
                 M = compute_task_matrices(fr, ep, EEF_FIELD_MAP, DTWSpec())[0].distances
                 for name, spec in RULES.items():
@@ -46,42 +60,61 @@ def planted_rows(seeds: int) -> list[dict]:
     return rows
 
 
-def sim_rows(data_root: Path, source: str) -> list[dict]:
-    from finevla_pipeline.dedupe.pipeline import read_matrices
+def _uncovered(tm, cl, y: list[str]) -> list[str]:
+    """Variant x retry combinations with >= 3 members and no representative."""
+    df = member_table(tm.task, tm.task_id, list(tm.episode_ids), tm.distances, cl,
+                      np.ones(len(y)))
+    pos = {e: i for i, e in enumerate(tm.episode_ids)}
+    covered = {y[pos[e]] for e in df.filter(df["is_representative"])["episode_id"]}
+    return sorted(c for c in set(y) if y.count(c) >= 3 and c not in covered)
+
+
+def sim_rows(cfg, source: str) -> list[dict]:
+    from finevla_pipeline.dedupe.pipeline import read_matrices, source_facts
     from finevla_policy.sim.recording import read_ground_truth
-    gt = read_ground_truth(data_root / "raw" / source / "dataset")
-    truth = {int(r["episode_index"]): f"{r['variant']}|{r['retry']}"
+    root = Path(cfg.root)
+    gt = read_ground_truth(root / "raw" / source / "dataset")
+    truth = {int(r["episode_index"]): f"{r['variant']}|{'retry' if r['retry'] else 'once'}"
              for r in gt.iter_rows(named=True)}
+    mats = read_matrices(root / "dtw" / source)
+    facts = source_facts(cfg, cfg.source(source), {e for m in mats for e in m.episode_ids})
     rows = []
-    for tm in read_matrices(data_root / "dtw" / source):
+    for tm in mats:
         y = [truth[int(e.rpartition("/")[2])] for e in tm.episode_ids]
-        for name, spec in RULES.items():
-            cl = cluster_matrix(tm.distances, spec)
+        keys = {"facts": [fact_key(facts(e), FACTOR_NAMES) for e in tm.episode_ids],
+                "zone": [fact_key(facts(e), FACTOR_NAMES, True) for e in tm.episode_ids]}
+        for name, (spec, kk) in SIM_RULES.items():
+            cl = cluster_matrix(tm.distances, spec, keys[kk] if kk else None)
             rows.append({"set": f"{source} {tm.task_id}", "rule": name, "k": cl.k,
-                         "true_k": len(set(y)), "ari": adjusted_rand_score(y, cl.labels)})
+                         "true_k": len(set(y)), "ari": adjusted_rand_score(y, cl.labels),
+                         "uncovered": ", ".join(_uncovered(tm, cl, y)) or "-"})
     return rows
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=20)
-    ap.add_argument("--data-root", type=Path)
-    ap.add_argument("--source", action="append", help="sim source(s) under --data-root "
+    ap.add_argument("--first-seed", type=int, default=0)
+    ap.add_argument("--config", type=Path, help="a finevla.yaml whose data root holds "
+                    "generated sim sources with their dtw/ matrices")
+    ap.add_argument("--source", action="append", help="sim source(s) of --config "
                     "(default: sim and sim_bimanual where present)")
     a = ap.parse_args()
     import polars as pl
-    rows = planted_rows(a.seeds)
-    if a.data_root:
+    rows = planted_rows(a.seeds, a.first_seed) if a.seeds else []
+    if a.config:
+        from finevla_pipeline.config import load_config
+        cfg = load_config(a.config)
         for src in a.source or ["sim", "sim_bimanual"]:
-            if (a.data_root / "dtw" / src).is_dir():
-                rows += sim_rows(a.data_root, src)
+            if (Path(cfg.root) / "dtw" / src).is_dir():
+                rows += sim_rows(cfg, src)
     df = pl.DataFrame(rows, infer_schema_length=None)
     agg = [pl.col("ari").mean().round(3).alias("ari_mean"), pl.col("ari").min().round(3)
            .alias("ari_min"), pl.col("k").min().alias("k_min"), pl.col("k").max().alias("k_max")]
     if "true_k" in df.columns:
-        agg.append(pl.col("true_k").max())
+        agg += [pl.col("true_k").max(), pl.col("uncovered").first()]
     out = df.group_by("set", "rule", maintain_order=True).agg(agg)
-    with pl.Config(tbl_rows=100, tbl_width_chars=140):
+    with pl.Config(tbl_rows=200, tbl_width_chars=200, fmt_str_lengths=60):
         print(out)
 
 

@@ -280,6 +280,13 @@ class DTWSpec(_Strict):
     cut: Literal["nested", "paper"] = "nested"
     nested_gap: float = Field(1.25, gt=0)
     min_cluster_size: int = Field(2, ge=1)
+    nested_min_height: float = Field(0.4, ge=0)  # a nested split merges at least this high
+    # then split every cluster by the members' own signal facts on these factors
+    # (review.label_facts.FACTORS; [] turns it off)
+    split_facts: tuple[Literal["target", "arm", "approach", "rotation", "tilt", "base", "zone",
+                               "retry"], ...] = (
+        "target", "arm", "approach", "rotation", "tilt", "base", "zone", "retry")
+    merge_same_facts: bool = True  # DTW clusters of one uniform fact key merge first
 
 
 class ReviewSpec(_Strict):

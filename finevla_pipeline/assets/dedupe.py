@@ -23,6 +23,7 @@ from finevla_pipeline.dedupe.pipeline import (
     cluster_tasks,
     compute_task_matrices,
     read_matrices,
+    source_facts,
     write_matrices,
 )
 from finevla_pipeline.storage import DataRoot, write_parquet
@@ -95,7 +96,8 @@ def _figure_md(paths: list[tuple[str, str]]) -> dg.MetadataValue:
 @dg.asset(partitions_def=source_partitions, group_name="dedupe", kinds={"scipy", "parquet"},
           deps=[dtw_distances],
           description="Average-linkage clusters per task: the largest relative gap, then "
-                      "nested cuts inside each cluster (dtw.cut: nested | paper).")
+                      "nested cuts inside each cluster (dtw.cut: nested | paper), then a "
+                      "split by the members' own signal facts (dtw.split_facts).")
 def trajectory_clusters(context: dg.AssetExecutionContext, finevla: FineVLAResource
                         ) -> dg.MaterializeResult:
     # matplotlib + scikit-learn take ~1.5 s to import: only this asset needs them
@@ -105,7 +107,9 @@ def trajectory_clusters(context: dg.AssetExecutionContext, finevla: FineVLAResou
     _, episodes = _canonical(root, src.name, frames=False)  # the frames are not needed here
     mats = read_matrices(root.dtw_dir(src.name))
     with timed() as t:
-        members, summary = cluster_tasks(mats, episodes, spec=cfg.dtw)
+        facts = (source_facts(cfg, src, {e for m in mats for e in m.episode_ids})
+                 if cfg.dtw.split_facts else None)
+        members, summary = cluster_tasks(mats, episodes, spec=cfg.dtw, facts_of=facts)
         path = write_parquet(members, root.clusters(src.name))
         figures = []
         for tm in sorted(mats, key=lambda m: (-len(m.episode_ids), m.task_id))[
@@ -122,8 +126,8 @@ def trajectory_clusters(context: dg.AssetExecutionContext, finevla: FineVLAResou
                                  f"{tm.task} (N={len(pos)}, k={int(labels.max()) + 1})")
             figures.append((tm.task_id, str(png)))
     for s in summary:
-        context.log.info(f"{s['task_id']}: n={s['n']} k={s['k']} (paper cut: {s['k_paper']}) "
-                         f"sizes={s['sizes']} ({s['rule']})")
+        context.log.info(f"{s['task_id']}: n={s['n']} k={s['k']} (DTW alone: {s['k_dtw']}, "
+                         f"paper cut: {s['k_paper']}) sizes={s['sizes']} ({s['rule']})")
     return dg.MaterializeResult(metadata={
         "tasks": len(summary), "episodes": members.height,
         "clusters": int(members.select(pl.col("cluster").n_unique()).item())
@@ -131,6 +135,8 @@ def trajectory_clusters(context: dg.AssetExecutionContext, finevla: FineVLAResou
         "cut": cfg.dtw.cut,
         "k_per_task": {s["task_id"]: s["k"] for s in summary},
         "k_per_task_paper_cut": {s["task_id"]: s["k_paper"] for s in summary},
+        "k_per_task_dtw_only": {s["task_id"]: s["k_dtw"] for s in summary},
+        "split_facts": list(cfg.dtw.split_facts),
         "cluster_sizes": {s["task_id"]: s["sizes"] for s in summary},
         "path": dg.MetadataValue.path(str(path)),
         "plots": [p for _, p in figures], "figures": _figure_md(figures),

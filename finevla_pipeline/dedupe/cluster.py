@@ -7,16 +7,28 @@ Average linkage (scipy) on the condensed matrix. Two cut rules (``ClusterSpec.cu
   ``dup_rtol`` × the largest height: exact and near-exact copies merge there, and a 1e-8
   height would otherwise read as an enormous gap).
 - ``nested`` (default): the paper cut, then inside each cluster, recursively, the largest
-  relative gap of its own dendrogram among the cuts that leave at least two sub-clusters of
-  ``min_size`` members; the cluster splits there when that gap is at least ``nested_gap``.
-  One global cut finds one level of structure: a failed-grasp retry (gripper weight 100)
-  dwarfs the 45–90 deg differences between grasp strategies, so the paper cut stops at
-  retry / no retry. Chosen on planted strategies and the sim suite
-  (``benchmarks/bench_cluster_rules.py``, docs/dedupe.md "Clusters"): inside one planted
-  strategy the largest admissible gap was mostly below 1.25 (2 of 80 groups above 2, where
-  the yaw slop drawn happened to be bimodal), between strategies at least 2.5; the sim's
-  upright/lying split sits at 1.31. Splitting too much costs review work; splitting too
-  little leaves a variant without a representative.
+  relative gap of its own dendrogram among the admissible cuts (every sub-cluster has at
+  least ``min_size`` members, and they merge at a height of at least ``nested_min_height``);
+  the cluster splits there when that gap is at least ``nested_gap``. One global cut finds
+  one level of structure: a failed-grasp retry (gripper weight 100) dwarfs the 45–90 deg
+  differences between grasp strategies, so the paper cut stops at retry / no retry. Chosen
+  on planted strategies and the sim suite (``benchmarks/bench_cluster_rules.py``,
+  docs/dedupe.md "Clusters"): the relative gap alone does not separate a strategy's own
+  slop from a strategy change (inside one planted strategy it reached 2.8 where the drawn
+  yaw slop was bimodal, between strategies it was at least 2.5), but the height does: the
+  largest split height inside one strategy was 0.23, the smallest between two 0.77 (a mean
+  path cost of 0.4 is e.g. 23 deg of wrist rotation along the whole path).
+
+Signal facts (``ClusterSpec.split_facts``, on by default; applied after either cut): given
+one key per member (the factors an instruction can name, read from the episode's own
+signals by the propagation gate's ``review.label_facts.signal_facts``; see
+:func:`finevla_pipeline.dedupe.pipeline.fact_key`), every cluster is split into its
+members' distinct keys, so no cluster mixes strategies the instruction can name. A member
+without facts (``None``: the annotator failed) stays with the others of its cluster that
+have none. Before the split, DTW clusters whose members all share one known key are merged
+(``merge_uniform``): the facts say one label fits them all (on the sim suite: two DTW
+shapes of one top approach, 1.2–1.9 apart). The action-only DTW cannot see which of two
+cubes at random positions moved, nor a 90 deg tilt next to a retry; the facts can.
 
 Edge cases, each with its reason in :class:`Clustering`:
 
@@ -32,6 +44,7 @@ index, so they are stable for a given matrix.
 
 from __future__ import annotations
 
+from collections.abc import Hashable, Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -48,14 +61,18 @@ class ClusterSpec:
     cut: Literal["nested", "paper"] = "nested"
     nested_gap: float = 1.25
     min_size: int = 2
+    nested_min_height: float = 0.4
     dup_rtol: float = 1e-6
+    split_facts: bool = True
+    merge_uniform: bool = True
 
     def __post_init__(self) -> None:
         if self.cut not in ("nested", "paper"):
             raise ValueError(f"ClusterSpec.cut must be 'nested' or 'paper', got {self.cut!r}")
-        if not self.nested_gap > 0 or self.min_size < 1:
-            raise ValueError(f"ClusterSpec: nested_gap ({self.nested_gap}) must be > 0 and "
-                             f"min_size ({self.min_size}) >= 1")
+        if not self.nested_gap > 0 or self.min_size < 1 or not self.nested_min_height >= 0:
+            raise ValueError(f"ClusterSpec: nested_gap ({self.nested_gap}) must be > 0, "
+                             f"min_size ({self.min_size}) >= 1 and nested_min_height "
+                             f"({self.nested_min_height}) >= 0")
 
 
 @dataclass(frozen=True)
@@ -109,9 +126,10 @@ def _dup_tol(heights: np.ndarray, spec: ClusterSpec) -> float:
 
 
 def admissible_cut(Z: np.ndarray, spec: ClusterSpec) -> tuple[float, np.ndarray | None]:
-    """Largest relative gap of one dendrogram among the cuts leaving at least two clusters
-    of ``spec.min_size`` members (lower height above the duplicate tolerance), and its
-    labels; ``(0.0, None)`` when no cut qualifies."""
+    """Largest relative gap of one dendrogram among the admissible cuts, and its labels;
+    ``(0.0, None)`` when no cut qualifies. Admissible: every resulting cluster has at least
+    ``spec.min_size`` members, the lower height is above the duplicate tolerance and the
+    upper height (where the clusters would merge) is at least ``spec.nested_min_height``."""
     h = Z[:, 2]
     n = h.size + 1
     if n < 2 * spec.min_size:
@@ -120,10 +138,10 @@ def admissible_cut(Z: np.ndarray, spec: ClusterSpec) -> tuple[float, np.ndarray 
     best, labels = 0.0, None
     for i in range(n - 2):
         lo, hi = h[i], h[i + 1]
-        if lo <= tol or (hi - lo) / lo <= best:
+        if lo <= tol or hi < spec.nested_min_height or (hi - lo) / lo <= best:
             continue
         lab = fcluster(Z, t=0.5 * (lo + hi), criterion="distance")
-        if np.count_nonzero(np.bincount(lab) >= spec.min_size) >= 2:
+        if np.bincount(lab)[1:].min() >= spec.min_size:
             best, labels = float((hi - lo) / lo), lab
     return best, labels
 
@@ -143,10 +161,44 @@ def _refine(M: np.ndarray, members: np.ndarray, spec: ClusterSpec, depth: int = 
     return out
 
 
-def cluster_matrix(M: np.ndarray, spec: ClusterSpec | None = None) -> Clustering:
-    """Cluster one task's N×N DTW matrix with ``spec``'s cut rule (default: nested)."""
+def split_by_facts(labels: np.ndarray, keys: Sequence[Hashable | None],
+                   merge_uniform: bool = True) -> tuple[np.ndarray, int]:
+    """Each cluster of ``labels`` split into its members' distinct ``keys`` (None is a key
+    like any other); relabelled by size. With ``merge_uniform``, clusters whose members all
+    share one known key are first merged with the other clusters of that same uniform key:
+    a DTW split the facts do not support at all is undone (a non-uniform cluster is kept
+    apart: there the DTW corroborates a difference the facts may have misread). Returns the
+    labels and the change in the number of clusters."""
+    labels = np.asarray(labels)
+    if len(keys) != labels.size:
+        raise ValueError(f"split_by_facts: {len(keys)} fact keys for {labels.size} members")
+    base = {int(c): int(c) for c in np.unique(labels)}
+    if merge_uniform:
+        owner: dict[Hashable, int] = {}
+        for c in base:
+            ks = {keys[i] for i in np.flatnonzero(labels == c)}
+            if len(ks) == 1 and None not in ks:
+                base[c] = owner.setdefault(ks.pop(), c)
+    groups: dict[tuple[int, Hashable], int] = {}
+    raw = np.asarray([groups.setdefault((base[int(c)], k), len(groups))
+                      for c, k in zip(labels.tolist(), keys, strict=True)], np.int64)
+    return _relabel(raw), len(groups) - len(base)
+
+
+def cluster_matrix(M: np.ndarray, spec: ClusterSpec | None = None,
+                   fact_keys: Sequence[Hashable | None] | None = None) -> Clustering:
+    """Cluster one task's N×N DTW matrix with ``spec``'s cut rule (default: nested), then,
+    when ``fact_keys`` are given and ``spec.split_facts``, split by the members' facts."""
     spec = spec or ClusterSpec()
-    M = check_matrix(M)
+    cl = _cut(check_matrix(M), spec)
+    if fact_keys is None or not spec.split_facts:
+        return cl
+    labels, extra = split_by_facts(cl.labels, fact_keys, spec.merge_uniform)
+    return Clustering(labels, int(labels.max()) + 1, cl.heights, cl.cut_height,
+                      f"{cl.rule}; {extra:+d} cluster(s) by signal facts")
+
+
+def _cut(M: np.ndarray, spec: ClusterSpec) -> Clustering:
     n = M.shape[0]
     if n == 0:
         raise ValueError("distance matrix: no trajectories to cluster")

@@ -11,9 +11,10 @@ from __future__ import annotations
 import io
 import time
 import zipfile
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import polars as pl
@@ -106,29 +107,77 @@ def read_matrices(directory: Path) -> list[TaskMatrix]:
 def cluster_spec(spec: DTWSpec | None) -> ClusterSpec:
     if spec is None:
         return ClusterSpec()
-    return ClusterSpec(cut=spec.cut, nested_gap=spec.nested_gap, min_size=spec.min_cluster_size)
+    return ClusterSpec(cut=spec.cut, nested_gap=spec.nested_gap, min_size=spec.min_cluster_size,
+                       nested_min_height=spec.nested_min_height,
+                       split_facts=bool(spec.split_facts),
+                       merge_uniform=spec.merge_same_facts)
+
+
+FACTOR_NAMES = ("target", "arm", "approach", "rotation", "tilt", "base", "zone", "retry")
+SIDED_ONLY = ("zone",)  # factors keyed only for a sided arm (see fact_key)
+
+
+def fact_key(facts: Any, factors: Sequence[str], zone_any_arm: bool = False) -> str | None:
+    """The clustering key of one episode's signal facts (``review.label_facts.Facts``, or a
+    string saying why there are none -> None): ``"factor=value; ..."`` over ``factors``,
+    unknown factors left out.
+
+    The carry side (``zone``) enters only for a sided arm (``left``/``right``): a left arm
+    carrying into the right zone is a different strategy the instruction names, while the
+    lateral carry of a single arm follows where the scene put the object (the Color and
+    Stack cubes' order is random per scene), which the propagation gate still checks
+    member by member (``zone_any_arm`` keys it for every arm: the bench's comparison)."""
+    if facts is None or isinstance(facts, str):
+        return None
+    arm = getattr(facts, "arm", None)
+    parts = []
+    for f in factors:
+        v = getattr(facts, f, None)
+        if v is None or (f in SIDED_ONLY and arm in (None, "main") and not zone_any_arm):
+            continue
+        parts.append(f"{f}={v}")
+    return "; ".join(parts)
+
+
+FactsOf = Callable[[str], Any]  # episode id -> its signal facts (or why there are none)
 
 
 def cluster_tasks(matrices: list[TaskMatrix], episodes_df: pl.DataFrame,
-                  large_from: int = 10, spec: DTWSpec | None = None
-                  ) -> tuple[pl.DataFrame, list[dict]]:
+                  large_from: int = 10, spec: DTWSpec | None = None,
+                  facts_of: FactsOf | None = None) -> tuple[pl.DataFrame, list[dict]]:
     """Member table of every task (MEMBER_SCHEMA) and a per-task summary; the summary also
-    gives k under the SPEC's paper cut on the same matrix (``k_paper``)."""
+    gives k under the SPEC's paper cut on the same matrix (``k_paper``) and, with
+    ``facts_of``, k before the split by signal facts (``k_dtw``)."""
     cspec = cluster_spec(spec)
+    factors = tuple(spec.split_facts) if spec is not None else FACTOR_NAMES
     by_id = {r["episode_id"]: r for r in episodes_df.to_dicts()}
     frames, summary = [], []
     for tm in matrices:
         rows = [by_id.get(e, {}) for e in tm.episode_ids]
-        cl = cluster_matrix(tm.distances, cspec)
-        k_paper = (cl.k if cspec.cut == "paper" else
-                   cluster_matrix(tm.distances, ClusterSpec(cut="paper")).k)
+        keys = ([fact_key(facts_of(e), factors) for e in tm.episode_ids]
+                if facts_of is not None and cspec.split_facts else None)
+        cl = cluster_matrix(tm.distances, cspec, keys)
+        k_dtw = cluster_matrix(tm.distances, cspec).k if keys is not None else cl.k
+        k_paper = cluster_matrix(tm.distances, ClusterSpec(cut="paper")).k
         df = member_table(tm.task, tm.task_id, list(tm.episode_ids), tm.distances, cl,
-                          quality_scores(rows), large_from)
+                          quality_scores(rows), large_from, keys)
         frames.append(df)
         sizes = np.bincount(cl.labels).tolist()
         summary.append({"task_id": tm.task_id, "task": tm.task, "n": len(tm.episode_ids),
-                        "k": cl.k, "k_paper": k_paper, "sizes": sizes, "rule": cl.rule,
-                        "representatives": int(df["is_representative"].sum())})
+                        "k": cl.k, "k_dtw": k_dtw, "k_paper": k_paper, "sizes": sizes,
+                        "rule": cl.rule, "representatives": int(df["is_representative"].sum())})
     if not frames:
         return pl.DataFrame(schema=MEMBER_SCHEMA), summary
     return pl.concat(frames).sort("task_id", "cluster_index", "rank"), summary
+
+
+def source_facts(cfg: Any, src: Any, episode_ids: set[str]) -> FactsOf:
+    """The propagation gate's signal facts of a source's episodes (``review.gate``: the
+    signal annotator on each episode's canonical frames, plus the sim's privileged object
+    record for a ``maniskill`` source), as a lookup by episode id."""
+    from finevla_pipeline.review.gate import source_gate  # heavy: only when splitting
+    from finevla_pipeline.review.pipeline import dataset_dir
+
+    gate = source_gate(cfg, src, dataset_dir(cfg, src))
+    gate.prefetch(episode_ids)  # one read of the frames
+    return gate.facts

@@ -31,6 +31,7 @@ MEMBER_SCHEMA: dict[str, Any] = {
     "is_representative": pl.Boolean, "rep_episode_ids": pl.List(pl.String),
     "rep_distances": pl.List(pl.Float64), "nearest_rep_id": pl.String,
     "dist_to_rep": pl.Float64, "radius": pl.Float64,
+    "facts": pl.String,  # the signal-facts key the cluster was split by (null: none)
 }
 
 
@@ -61,8 +62,8 @@ def episode_index_of(eid: str) -> int:
 
 
 def member_table(task: str, task_id: str, episode_ids: list[str], M: np.ndarray,
-                 clustering: Clustering, quality: np.ndarray, large_from: int = 10
-                 ) -> pl.DataFrame:
+                 clustering: Clustering, quality: np.ndarray, large_from: int = 10,
+                 fact_keys: list[str | None] | None = None) -> pl.DataFrame:
     """One row per member of the task's clusters (see MEMBER_SCHEMA)."""
     rows: list[dict[str, Any]] = []
     for c in range(clustering.k):
@@ -89,7 +90,7 @@ def member_table(task: str, task_id: str, episode_ids: list[str], M: np.ndarray,
                 "rep_episode_ids": [episode_ids[r] for r in reps],
                 "rep_distances": [float(M[m, r]) for r in reps],
                 "nearest_rep_id": episode_ids[near[m]], "dist_to_rep": float(M[m, near[m]]),
-                "radius": radius,
+                "radius": radius, "facts": fact_keys[m] if fact_keys else None,
             })
     df = pl.DataFrame(rows, schema=MEMBER_SCHEMA)
     return df.sort("cluster_index", "rank")

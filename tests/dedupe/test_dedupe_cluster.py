@@ -9,8 +9,13 @@ from dedupe_synth import EEF_FIELD_MAP, planted, planted_grasps, strategy_episod
 from sklearn.metrics import adjusted_rand_score
 
 from finevla_pipeline.config import DTWSpec
-from finevla_pipeline.dedupe.cluster import ClusterSpec, choose_cut, cluster_matrix
-from finevla_pipeline.dedupe.pipeline import cluster_tasks, compute_task_matrices
+from finevla_pipeline.dedupe.cluster import (
+    ClusterSpec,
+    choose_cut,
+    cluster_matrix,
+    split_by_facts,
+)
+from finevla_pipeline.dedupe.pipeline import cluster_tasks, compute_task_matrices, fact_key
 from finevla_pipeline.dedupe.representatives import member_table, n_representatives, quality_scores
 from finevla_pipeline.dedupe.sequences import task_id, task_sequences
 
@@ -180,7 +185,7 @@ def test_duplicates_never_change_k() -> None:
 @pytest.mark.parametrize("kinds", [("top", "side", "yaw"), ("top", "side", "yaw", "retry")])
 def test_nested_cut_finds_every_planted_strategy(kinds: tuple[str, ...]) -> None:
     """Planted grasp strategies, unevenly separated (45 deg yaw << side grasp << retry):
-    the nested cut recovers them (mean ARI over seeds >= 0.95); the paper's single cut
+    the nested cut recovers them (ARI >= 0.95 on every seed); the paper's single cut
     merges the strategies under the retry split (benchmarks/bench_cluster_rules.py runs 20
     seeds: mean ARI 0.99 nested vs 0.32 paper with the retry)."""
     aris, aris_paper = [], []
@@ -193,7 +198,7 @@ def test_nested_cut_finds_every_planted_strategy(kinds: tuple[str, ...]) -> None
             frames, episodes, EEF_FIELD_MAP, DTWSpec()), episodes, spec=DTWSpec(cut="paper"))
         aris_paper.append(adjusted_rand_score(truth, _labels(paper, episodes)))
         assert summary[0]["k_paper"] == int(paper["cluster_index"].max()) + 1
-    assert np.mean(aris) >= 0.95, aris
+    assert min(aris) >= 0.95, aris
     if "retry" in kinds:
         assert np.mean(aris_paper) < 0.5, aris_paper  # the under-split the nested cut fixes
 
@@ -209,3 +214,59 @@ def test_mds_embedding_is_finite_on_degenerate_matrices() -> None:
     main_axis = xy[:, int(np.argmax(xy.var(axis=0)))]
     assert abs(np.corrcoef(main_axis, x)[0, 1]) > 0.999
     assert np.array_equal(mds_embedding(np.zeros((5, 5))), np.zeros((5, 2)))
+
+
+def test_split_by_facts_and_uniform_merge() -> None:
+    dtw = np.array([0, 0, 0, 1, 1, 2, 2, 3])
+    keys = ["a", "a", "b", "c", "c", "c", "c", None]
+    lab, extra = split_by_facts(dtw, keys, merge_uniform=False)
+    groups = {tuple(np.flatnonzero(lab == c)) for c in range(lab.max() + 1)}
+    assert groups == {(0, 1), (2,), (3, 4), (5, 6), (7,)} and extra == 1
+    # clusters 1 and 2 are both uniformly "c": one label fits them, they merge
+    lab, extra = split_by_facts(dtw, keys)
+    groups = {tuple(np.flatnonzero(lab == c)) for c in range(lab.max() + 1)}
+    assert groups == {(0, 1), (2,), (3, 4, 5, 6), (7,)} and extra == 0
+    assert lab.tolist() == [1, 1, 2, 0, 0, 0, 0, 3]  # by size, then first member
+    with pytest.raises(ValueError, match="2 fact keys for 3 members"):
+        split_by_facts(np.zeros(3), ["a", "b"])
+
+
+def test_cluster_matrix_splits_by_facts() -> None:
+    """Two groups the DTW cannot tell apart (one block of equal distances) but whose facts
+    differ: the split follows the facts; ``split_facts=False`` and no keys leave one."""
+    M = np.full((6, 6), 1.0)
+    np.fill_diagonal(M, 0.0)
+    keys = ["target=red cube"] * 3 + ["target=blue cube"] * 3
+    assert cluster_matrix(M).k == 1
+    cl = cluster_matrix(M, fact_keys=keys)
+    assert cl.k == 2 and cl.labels.tolist() == [0, 0, 0, 1, 1, 1] and "signal facts" in cl.rule
+    assert cluster_matrix(M, ClusterSpec(split_facts=False), keys).k == 1
+
+
+class _F:  # stands in for review.label_facts.Facts (attributes only)
+    def __init__(self, **kw):
+        self.__dict__.update(kw)
+
+
+def test_fact_key_zone_only_for_a_sided_arm() -> None:
+    factors = ("target", "arm", "zone", "retry")
+    main = _F(target="red cube", arm="main", zone="left", retry=False)
+    assert fact_key(main, factors) == "target=red cube; arm=main; retry=False"
+    assert fact_key(main, factors, zone_any_arm=True).endswith("zone=left; retry=False")
+    left = _F(target="cube", arm="left", zone="right", retry=True)
+    assert fact_key(left, factors) == "target=cube; arm=left; zone=right; retry=True"
+    assert fact_key(_F(target="bar"), factors) == "target=bar"
+    assert fact_key("signal annotator failed on x", factors) is None and fact_key(None, ()) is None
+
+
+@pytest.mark.parametrize("kinds,seed", [(("top", "side", "yaw"), 11),
+                                        (("top", "side", "yaw", "retry"), 15)])
+def test_nested_min_height_keeps_a_strategys_slop_together(kinds, seed) -> None:
+    """Seeds whose drawn yaw slop is bimodal: the relative gap inside one strategy passes
+    ``nested_gap`` (the nested cut without a height floor splits it), but the split height
+    stays far below ``nested_min_height``."""
+    frames, episodes, truth = planted_grasps(per=10, kinds=kinds, seed=seed)
+    M = _matrix(frames, episodes)
+    assert adjusted_rand_score(truth, cluster_matrix(M).labels) == 1.0
+    loose = cluster_matrix(M, ClusterSpec(nested_min_height=0.0))
+    assert loose.k > len(kinds) and adjusted_rand_score(truth, loose.labels) < 0.95
