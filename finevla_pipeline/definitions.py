@@ -9,15 +9,20 @@ executor starts a process per step that imports the code location again (~10 s a
 keeps the process-per-step executor for large partitions, and the Dask/k8s jobs live in
 ``finevla_pipeline.definitions_scale`` so that loading this module never imports dask,
 distributed or the kubernetes client.
+
+Importing this module does no work: no config is read and no asset module is imported.
+Dagster finds the ``@dg.definitions`` loader :func:`load_defs` and calls it when the code
+location loads; ``from finevla_pipeline.definitions import defs`` (tests, scripts) builds the
+same cached object through the module's ``__getattr__``.
 """
 
 from __future__ import annotations
 
+import functools
 import importlib
+from typing import Any
 
 import dagster as dg
-
-from finevla_pipeline.assets.common import FineVLAResource, source_partitions
 
 ASSET_MODULES = [
     "finevla_pipeline.assets.ingest",
@@ -44,33 +49,57 @@ def _collect(attr: str) -> list:
 NON_SOURCE_GROUPS = ("train", "evaluate", "bench", "report")
 SOURCE_ASSETS = dg.AssetSelection.all() - dg.AssetSelection.groups(*NON_SOURCE_GROUPS)
 
-# The main job: every stage for one source partition (``make demo`` runs it per source).
-finevla_main = dg.define_asset_job(
-    "finevla_main", selection=SOURCE_ASSETS, partitions_def=source_partitions,
-    description="raw ingest -> canonical -> DTW -> clusters -> representatives -> drafts "
-                "-> review queue -> verified FG -> LeRobot export, for one source.")
 
-finevla_main_multiprocess = dg.define_asset_job(
-    "finevla_main_multiprocess", selection=SOURCE_ASSETS, partitions_def=source_partitions,
-    executor_def=dg.multiprocess_executor,
-    description="finevla_main with one process per step (large partitions: steps overlap).")
+def _jobs(partitions: dg.PartitionsDefinition) -> list[dg.UnresolvedAssetJobDefinition]:
+    """The jobs of this code location (the per-source ones over ``partitions``)."""
+    return [
+        # the main job: every stage for one source partition (``make demo`` runs it per source)
+        dg.define_asset_job(
+            "finevla_main", selection=SOURCE_ASSETS, partitions_def=partitions,
+            description="raw ingest -> canonical -> DTW -> clusters -> representatives -> "
+                        "drafts -> review queue -> verified FG -> LeRobot export, for one "
+                        "source."),
+        dg.define_asset_job(
+            "finevla_main_multiprocess", selection=SOURCE_ASSETS, partitions_def=partitions,
+            executor_def=dg.multiprocess_executor,
+            description="finevla_main with one process per step (large partitions: steps "
+                        "overlap)."),
+        # the training mixtures, one run per ratio partition (reads every training source)
+        dg.define_asset_job(
+            "training_mixtures_job", selection=dg.AssetSelection.assets("training_mixtures"),
+            description="FG:Raw training mixtures (one ratio partition) and their FG-fraction "
+                        "check."),
+        # policy training, one run per (ratio, head) partition of policy_checkpoints
+        dg.define_asset_job(
+            "policy_training_job", selection=dg.AssetSelection.assets("policy_checkpoints"),
+            description="Train one steerable policy (ratio x head) on its training mixture."),
+    ]
 
-# The training mixtures, one run per ratio partition (reads every training source's tables).
-training_mixtures_job = dg.define_asset_job(
-    "training_mixtures_job", selection=dg.AssetSelection.assets("training_mixtures"),
-    description="FG:Raw training mixtures (one ratio partition) and their FG-fraction check.")
 
-# Policy training, one run per (ratio, head) partition of policy_checkpoints.
-policy_training_job = dg.define_asset_job(
-    "policy_training_job", selection=dg.AssetSelection.assets("policy_checkpoints"),
-    description="Train one steerable policy (ratio x head) on its training mixture.")
+@functools.cache
+def build_defs() -> dg.Definitions:
+    """The code location's ``Definitions``, built once per process: this imports the asset
+    modules and reads the config for the partitions (importing this module does neither)."""
+    from finevla_pipeline.assets.common import FineVLAResource, source_partitions_def
 
-defs = dg.Definitions(
-    assets=_collect("ASSETS"),
-    asset_checks=_collect("CHECKS"),
-    sensors=_collect("SENSORS"),
-    jobs=[finevla_main, finevla_main_multiprocess, training_mixtures_job,
-          policy_training_job],
-    resources={"finevla": FineVLAResource()},
-    executor=dg.in_process_executor,
-)
+    return dg.Definitions(
+        assets=_collect("ASSETS"),
+        asset_checks=_collect("CHECKS"),
+        sensors=_collect("SENSORS"),
+        jobs=_jobs(source_partitions_def()),
+        resources={"finevla": FineVLAResource()},
+        executor=dg.in_process_executor,
+    )
+
+
+@dg.definitions
+def load_defs() -> dg.Definitions:
+    """What ``dagster ... -m finevla_pipeline.definitions`` loads (lazily, on demand)."""
+    return build_defs()
+
+
+def __getattr__(name: str) -> Any:
+    """``defs`` is :func:`build_defs` (lazy, PEP 562): ``from ... import defs`` still works."""
+    if name == "defs":
+        return build_defs()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

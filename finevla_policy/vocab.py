@@ -1,5 +1,6 @@
 """The one vocabulary of direction words, shared by the sim ground truth, the signal
-annotator and the sim oracle (``finevla_policy`` imports nothing from ``finevla_pipeline``,
+annotator (``annotate/kinematic.py``), the sim oracle and RoboFine-Bench (``bench/vocab.py``,
+``bench/facts.py``; their surface forms and schema mappings stay there) (``finevla_policy`` imports nothing from ``finevla_pipeline``,
 so both packages can import this module).
 
 Frame: the robot's (base) frame, +x forward (away from the robot), +y left, +z up;
@@ -15,6 +16,8 @@ from typing import Any
 TRANSLATION_AXES: tuple[tuple[str, str], ...] = (("forward", "backward"), ("left", "right"),
                                                  ("up", "down"))
 DIRECTIONS: tuple[str, ...] = tuple(w for pair in TRANSLATION_AXES for w in pair)
+# the order phrases name them in: vertical, then forward/backward, then left/right
+DIRECTION_ORDER: tuple[str, ...] = tuple(w for i in (2, 0, 1) for w in TRANSLATION_AXES[i])
 OPPOSITE: dict[str, str] = {**{a: b for a, b in TRANSLATION_AXES},
                             **{b: a for a, b in TRANSLATION_AXES}}
 ROTATIONS: tuple[str, ...] = ("clockwise", "counterclockwise")

@@ -33,9 +33,9 @@ import polars as pl
 from scipy.spatial.transform import Rotation
 
 from finevla_pipeline.config import FieldMap
+from finevla_policy.vocab import ROTATION_AXES as ROT_AXES
+from finevla_policy.vocab import TRANSLATION_AXES as AXES
 
-AXES = (("forward", "backward"), ("left", "right"), ("up", "down"))
-ROT_AXES = ("forward", "lateral", "vertical")
 BODY_PARTS = ("head", "neck", "torso", "waist", "trunk")  # slice arms that are not arms
 
 

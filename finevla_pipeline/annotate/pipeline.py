@@ -2,12 +2,12 @@
 
 Inputs: ``reps/<source>.parquet`` (representatives), ``canonical/<source>/frames.parquet``,
 the raw LeRobot dataset (videos, only in a VLM mode) and, where the source is the sim
-suite, ``ground_truth.parquet`` beside the dataset for privileged object names.
+suite, ``ground_truth.parquet`` beside the dataset for privileged object names (read by
+:func:`finevla_policy.sim.recording.load_ground_truth`, the one reader).
 """
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -18,47 +18,21 @@ from finevla_pipeline.annotate.frames import EpisodeVideos, load_frames
 from finevla_pipeline.annotate.vlm import OpenAIChatClient, ResponseCache
 from finevla_pipeline.config import Config, SourceConfig
 from finevla_pipeline.storage import DataRoot, episode_id
-
-GROUND_TRUTH = "ground_truth.parquet"
-_TARGET_COLS = ("target_name", "target_object", "target")
+from finevla_policy.sim.recording import EpisodeTruth, ground_truth_path, load_ground_truth
 
 
-def _detected_target(detected: object) -> str | None:
-    """The object the sim's detector saw lifted (sim state, not the variant's label)."""
-    if not isinstance(detected, str) or not detected:
-        return None
-    try:
-        name = json.loads(detected).get("lifted_object")
-    except (json.JSONDecodeError, AttributeError) as err:
-        raise ValueError(f"ground truth 'detected' is not a JSON object: {detected[:80]!r}"
-                         ) from err
-    return name if isinstance(name, str) and name else None
+def _truths(dataset_dir: Path) -> dict[int, EpisodeTruth]:
+    """The sim side table through its one typed reader; {} for a source without one."""
+    if not ground_truth_path(dataset_dir).is_file():
+        return {}
+    return load_ground_truth(dataset_dir)
 
 
 def privileged_objects(dataset_dir: Path, source: str) -> dict[str, dict[str, str]]:
-    """episode_id -> {"target": name} from the sim side table, where it names targets.
-
-    A column of ``_TARGET_COLS`` wins; else the sim's ``detected`` record (what its factor
-    detector read from the simulator state: the object that was actually lifted)."""
-    path = dataset_dir / GROUND_TRUTH
-    if not path.is_file():
-        return {}
-    df = pl.read_parquet(path)
-    if "episode_index" not in df.columns:
-        return {}
-    col = next((c for c in _TARGET_COLS if c in df.columns), None)
-    out: dict[str, dict[str, str]] = {}
-    if col is not None:
-        pairs = df.select("episode_index", col).unique("episode_index").iter_rows()
-    elif "detected" in df.columns:
-        pairs = ((i, _detected_target(d)) for i, d in
-                 df.select("episode_index", "detected").unique("episode_index").iter_rows())
-    else:
-        return {}
-    for idx, name in pairs:
-        if isinstance(name, str) and name:
-            out[episode_id(source, idx)] = {"target": name.replace("_", " ")}
-    return out
+    """episode_id -> {"target": name} from the sim side table: the object the sim's factor
+    detector saw lifted (read from the simulator state, not the variant's label)."""
+    return {episode_id(source, idx): {"target": t.lifted_object.replace("_", " ")}
+            for idx, t in sorted(_truths(dataset_dir).items()) if t.lifted_object}
 
 
 def privileged_landmarks(dataset_dir: Path, source: str,
@@ -67,23 +41,11 @@ def privileged_landmarks(dataset_dir: Path, source: str,
     """episode_id -> {object name: start position [x, y, z]} of the scene's objects other
     than the episode's target (the sim's ``scene`` record), so a draft can say on top of
     what the target was set down; empty without a side table or a ``scene`` column."""
-    path = dataset_dir / GROUND_TRUTH
-    if not path.is_file():
-        return {}
-    df = pl.read_parquet(path)
-    if "scene" not in df.columns or "episode_index" not in df.columns:
-        return {}
     out: dict[str, dict[str, list[float]]] = {}
-    for idx, raw in df.select("episode_index", "scene").unique("episode_index").iter_rows():
+    for idx, t in sorted(_truths(dataset_dir).items()):
         eid = episode_id(source, idx)
-        try:
-            scene = json.loads(raw) if isinstance(raw, str) and raw else {}
-        except json.JSONDecodeError as err:
-            raise ValueError(f"{path}: episode {idx}: ground truth 'scene' is not JSON: "
-                             f"{raw[:80]!r}") from err
         target = ((objects or {}).get(eid) or {}).get("target")
-        marks = {str(name).replace("_", " "): [float(v) for v in pose[:3]]
-                 for name, pose in (scene.get("objects") or {}).items()}
+        marks = {name.replace("_", " "): list(xyz) for name, xyz in t.object_starts.items()}
         marks = {n: xyz for n, xyz in marks.items() if n != target}
         if marks and target:
             out[eid] = marks

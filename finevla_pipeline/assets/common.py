@@ -37,7 +37,18 @@ def _source_names() -> list[str]:
         raise RuntimeError(f"cannot build source partitions: {err}") from err
 
 
-source_partitions = dg.StaticPartitionsDefinition(_source_names())
+@functools.cache
+def source_partitions_def() -> dg.StaticPartitionsDefinition:
+    """The per-source partitions (one per ``sources[].name``), built on first use: importing
+    this module reads no config; an asset module's ``source_partitions`` does."""
+    return dg.StaticPartitionsDefinition(_source_names())
+
+
+def __getattr__(name: str) -> Any:
+    """``source_partitions`` is :func:`source_partitions_def` (lazy, PEP 562)."""
+    if name == "source_partitions":
+        return source_partitions_def()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 class FineVLAResource(dg.ConfigurableResource):

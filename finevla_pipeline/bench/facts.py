@@ -18,6 +18,7 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 from finevla_pipeline.bench.vocab import direction_tokens
+from finevla_policy.vocab import DIRECTION_ORDER as DIR_ORDER
 
 DIMENSIONS = (
     "active_actor", "target_object", "initial_configuration",
@@ -285,7 +286,6 @@ ROT = {"counterclockwise": "counter-clockwise", "clockwise": "clockwise"}
 APPROACH_FROM = {"down": "from above", "right": "from the left side",
                  "left": "from the right side", "forward": "from the front",
                  "backward": "from behind"}
-DIR_ORDER = ("up", "down", "forward", "backward", "left", "right")
 
 
 def slot_value(dim: str, slot: str, value: Any) -> str | None:

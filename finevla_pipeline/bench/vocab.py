@@ -13,6 +13,10 @@ from __future__ import annotations
 import functools
 import re
 from dataclasses import dataclass, field
+from itertools import combinations
+
+from finevla_policy.vocab import DIRECTION_ORDER
+from finevla_policy.vocab import OPPOSITE as _OPPOSITE
 
 
 @dataclass(frozen=True)
@@ -90,12 +94,9 @@ DIRECTION = _v("direction", {
     "backward": ("backward(?:s)?", "toward the robot", "towards the robot", "back toward"),
     "left": ("left(?:ward)?", "to the left"),
     "right": ("right(?:ward)?", "to the right"),
-}, compatible=(("up", "forward"), ("up", "backward"), ("up", "left"), ("up", "right"),
-               ("down", "forward"), ("down", "backward"), ("down", "left"), ("down", "right"),
-               ("forward", "left"), ("forward", "right"), ("backward", "left"),
-               ("backward", "right")))
-OPPOSITE = {"up": "down", "down": "up", "forward": "backward", "backward": "forward",
-            "left": "right", "right": "left"}
+}, compatible=tuple((a, b) for a, b in combinations(DIRECTION_ORDER, 2) if _OPPOSITE[a] != b))
+# the direction words (finevla_policy.vocab) in the bench's order, each to its opposite
+OPPOSITE = {d: _OPPOSITE[d] for d in DIRECTION_ORDER}
 
 ROTATION = _v("rotation", {
     "clockwise": ("clockwise",),

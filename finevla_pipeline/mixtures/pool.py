@@ -6,7 +6,8 @@ Inputs per source (read from disk, a missing one names the asset to materialize)
 (canonical_episodes: only ``kept`` episodes are trained on), ``verified/<source>.parquet``
 (verified_annotations; ``provenance`` tells representatives, ``verified``, from
 ``propagated`` members) and, for generated sim sources, the dataset's
-``ground_truth.parquet`` (the variant and task name of each episode, for the held-out set).
+``ground_truth.parquet`` (the variant and task name of each episode, for the held-out set;
+read by ``finevla_policy.sim.recording.load_ground_truth``).
 """
 
 from __future__ import annotations
@@ -49,22 +50,29 @@ def in_bench_split(episode_id: str, fraction: float, salt: str) -> bool:
 
 
 def _ground_truth(index: pl.DataFrame, src: SourceConfig) -> dict[int, tuple[str, str, str]]:
-    """episode_index -> (env id, task name, variant) from a sim dataset's ground truth.
+    """episode_index -> (env id, task name, variant) from a sim dataset's ground truth (read
+    by :func:`finevla_policy.sim.recording.load_ground_truth`, the one reader).
 
     A generated (maniskill) source must have one: without it the held-out variants could
     not be told apart, so its absence is an error, never a silent pass."""
+    from finevla_policy.sim.recording import ground_truth_path, load_ground_truth
+
     dirs = sorted(set(index["dataset_dir"].drop_nulls().to_list())) if index.height else []
     out: dict[int, tuple[str, str, str]] = {}
     for d in dirs:
-        path = Path(d) / "ground_truth.parquet"
+        path = ground_truth_path(Path(d))
         if not path.is_file():
             if src.format == "maniskill":
                 raise MissingInputError(f"{path}: not found; source {src.name!r} is generated "
                                         "(maniskill) and its ground truth names the variants "
                                         "to hold out; materialize raw_episodes again")
             continue
-        gt = pl.read_parquet(path, columns=["episode_index", "task", "task_name", "variant"])
-        out.update({int(r[0]): (str(r[1]), str(r[2]), str(r[3])) for r in gt.iter_rows()})
+        for idx, t in load_ground_truth(Path(d)).items():
+            missing = [k for k in ("task", "task_name", "variant") if getattr(t, k) is None]
+            if missing:
+                raise ValueError(f"{path}: episode {idx}: no {', '.join(missing)} (the "
+                                 "held-out set needs the task and the variant of each episode)")
+            out[idx] = (str(t.task), str(t.task_name), str(t.variant))
     return out
 
 

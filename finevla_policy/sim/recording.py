@@ -155,6 +155,7 @@ class EpisodeTruth:
     episode_id: str | None
     source: str | None
     task: str | None
+    task_name: str | None
     variant: str | None
     factor: str | None
     retry: bool | None
@@ -167,6 +168,7 @@ class EpisodeTruth:
     labels: dict[str, Any]
     detected: dict[str, Any]
     fg_instruction: str | None
+    object_starts: dict[str, tuple[float, float, float]]  # scene object -> start x, y, z
 
     @property
     def target(self) -> str | None:
@@ -202,23 +204,45 @@ def _steps(path: Path, idx: int, raw: Any) -> tuple[GTStepRecord, ...]:
     return tuple(out)
 
 
+def _json_object(path: Path, idx: int, name: str, value: Any) -> dict[str, Any]:
+    """A JSON-object column (``scene``, ``labels``, ``detected``); empty or null -> {}."""
+    out = _json_cell(path, idx, name, value, {}) or {}
+    if not isinstance(out, dict):  # bad data in the file, not a caller's type error
+        msg = f"{path}: episode {idx}: column {name!r} is not a JSON object: {str(value)[:80]!r}"
+        raise ValueError(msg)  # noqa: TRY004
+    return out
+
+
+def _object_starts(path: Path, idx: int, scene: dict[str, Any]
+                   ) -> dict[str, tuple[float, float, float]]:
+    out = {}
+    for name, pose in (scene.get("objects") or {}).items():
+        try:
+            out[str(name)] = (float(pose[0]), float(pose[1]), float(pose[2]))
+        except (TypeError, ValueError, IndexError, KeyError):
+            raise ValueError(f"{path}: episode {idx}: scene object {name!r} has no start "
+                             f"position [x, y, z, ...]: {str(pose)[:80]!r}") from None
+    return out
+
+
 def episode_truth(row: dict[str, Any], path: Path = Path(GROUND_TRUTH_FILE)) -> EpisodeTruth:
     """A typed record from one row (a dict) of the ground-truth table."""
     idx = int(row["episode_index"])
-    scene = _json_cell(path, idx, "scene", row.get("scene"), {}) or {}
+    scene = _json_object(path, idx, "scene", row.get("scene"))
     objs = row.get("objects") or list((scene.get("objects") or {}).keys())
     opt = row.get
     return EpisodeTruth(
         episode_index=idx, episode_id=opt("episode_id"), source=opt("source"),
-        task=opt("task"), variant=opt("variant"), factor=opt("factor"),
+        task=opt("task"), task_name=opt("task_name"), variant=opt("variant"),
+        factor=opt("factor"),
         retry=None if opt("retry") is None else bool(opt("retry")),
         success=None if opt("success") is None else bool(opt("success")),
         fps=float(opt("fps") or CONTROL_FREQ), arms=tuple(opt("arms") or ()),
         objects=tuple(str(o) for o in objs), zones=tuple(str(z) for z in scene.get("zones") or {}),
         steps=_steps(path, idx, opt("steps")),
-        labels=_json_cell(path, idx, "labels", opt("labels"), {}) or {},
-        detected=_json_cell(path, idx, "detected", opt("detected"), {}) or {},
-        fg_instruction=opt("fg_instruction"))
+        labels=_json_object(path, idx, "labels", opt("labels")),
+        detected=_json_object(path, idx, "detected", opt("detected")),
+        fg_instruction=opt("fg_instruction"), object_starts=_object_starts(path, idx, scene))
 
 
 def load_ground_truth(dataset_dir: Path) -> dict[int, EpisodeTruth]:

@@ -113,7 +113,7 @@ def test_broken_config_fails_when_the_code_location_loads(tmp_path):
     import sys
 
     bad = _write(tmp_path, {"sources": [_g1_source(preset="nope")]})
-    res = subprocess.run([sys.executable, "-c", "import finevla_pipeline.definitions"],
+    res = subprocess.run([sys.executable, "-c", "from finevla_pipeline.definitions import defs"],
                          env={**os.environ, "FINEVLA_CONFIG": str(bad)},
                          capture_output=True, text=True, timeout=300, check=False)
     assert res.returncode != 0
