@@ -80,7 +80,42 @@ def environment_state(dataset_dir: Path) -> pl.DataFrame | None:
     return df.rename({ENV_STATE: "env"})
 
 
-def _source_episodes(cfg: Config, root: DataRoot, source: str, ids: list[str]
+def _camera_frames(root: DataRoot, dataset_dir: Path, cameras: list[str], size: int
+                   ) -> dict[str, tuple[np.ndarray, dict[int, tuple[int, int]]]]:
+    """camera -> (the memory-mapped uint8 frame cache, episode rows): decoded once per
+    dataset, camera and size into ``<data_root>/cache/frames/``."""
+    from finevla_policy.frames import (
+        build_frame_cache,
+        camera_key,
+        episode_frame_rows,
+        open_frame_cache,
+    )
+
+    out = {}
+    for cam in cameras:
+        try:
+            key = camera_key(dataset_dir, cam)
+        except KeyError as exc:
+            raise TrainingDataError(str(exc.args[0])) from exc
+        cache = build_frame_cache(dataset_dir, key, size, root.cache_dir("frames"))
+        out[cam] = (open_frame_cache(cache), episode_frame_rows(dataset_dir))
+    return out
+
+
+def _episode_images(cams: dict, eid: str, g: pl.DataFrame) -> dict[str, np.ndarray]:
+    images = {}
+    ep = int(g["episode_index"][0])
+    fidx = g["frame_index"].to_numpy().astype(np.int64)
+    for cam, (frames, rows) in cams.items():
+        if ep not in rows or fidx.max() >= rows[ep][1]:
+            raise TrainingDataError(f"episode {eid!r}: camera {cam!r} has no frame "
+                                    f"{int(fidx.max())} in the raw dataset's video")
+        images[cam] = np.asarray(frames[rows[ep][0] + fidx])
+    return images
+
+
+def _source_episodes(cfg: Config, root: DataRoot, source: str, ids: list[str],
+                     cameras: list[str] = (), image_size: int = 96
                      ) -> tuple[list[EpisodeArrays], dict[str, list[int]], list[str]]:
     path = root.canonical_frames(source)
     if not path.is_file():
@@ -88,20 +123,22 @@ def _source_episodes(cfg: Config, root: DataRoot, source: str, ids: list[str]
                                 f"{source!r}")
     frames = pl.read_parquet(path).filter(pl.col("episode_id").is_in(ids))
     state_cols, action_cols = _columns(cfg, source, frames.columns)
-    env = environment_state(_dataset_dir(root, source))
+    dataset_dir = _dataset_dir(root, source)
+    env = environment_state(dataset_dir)
+    cams = _camera_frames(root, dataset_dir, list(cameras), image_size) if cameras else {}
     env_width = 0
     if env is not None:
         env_width = int(np.prod(env["env"].dtype.shape)) if env.height else 0
         frames = frames.join(env, on=["episode_index", "frame_index"], how="left")
     by_id = {k[0]: g.sort("frame_index") for k, g in frames.group_by("episode_id")}
-    episodes = [_episode(by_id, eid, path, state_cols, action_cols, env is not None)
+    episodes = [_episode(by_id, eid, path, state_cols, action_cols, env is not None, cams)
                 for eid in ids]
     names = [c.removeprefix("action.") for c in action_cols]
     return episodes, _layout(frames, state_cols, env_width), names
 
 
-def _episode(by_id: dict, eid: str, path: Path, state_cols, action_cols, has_env: bool
-             ) -> EpisodeArrays:
+def _episode(by_id: dict, eid: str, path: Path, state_cols, action_cols, has_env: bool,
+             cams: dict | None = None) -> EpisodeArrays:
     g = by_id.get(eid)
     if g is None:
         raise TrainingDataError(f"episode {eid!r}: in the mixture manifest but not in {path}")
@@ -111,13 +148,17 @@ def _episode(by_id: dict, eid: str, path: Path, state_cols, action_cols, has_env
             raise TrainingDataError(f"episode {eid!r}: field {ENV_STATE} missing for "
                                     f"{g['env'].null_count()} frame(s) of the raw dataset")
         state = np.concatenate([state, _stack(g, ["env"])], axis=1)
-    return EpisodeArrays(eid, state, _stack(g, action_cols))
+    images = _episode_images(cams, eid, g) if cams else {}
+    return EpisodeArrays(eid, state, _stack(g, action_cols), images)
 
 
 def build_training_set(data_root: str | os.PathLike[str], cfg: Config, ratio: str,
-                       source: str | None = None) -> TrainingSet:
+                       source: str | None = None, cameras: list[str] = (),
+                       image_size: int = 96) -> TrainingSet:
     """The TrainingSet of mixture ``ratio`` (optionally one ``source`` of it). Every source
-    of a policy must share state/action widths (one field map): train the others apart."""
+    of a policy must share state/action widths (one field map): train the others apart.
+    ``cameras`` (camera path): attach each episode's frames of these cameras at
+    ``image_size`` px from the content-hashed frame cache (decoded once)."""
     from finevla_pipeline.mixtures import load_manifest
 
     manifest = load_manifest(data_root, ratio)
@@ -131,7 +172,8 @@ def build_training_set(data_root: str | os.PathLike[str], cfg: Config, ratio: st
     for src in manifest["source"].unique(maintain_order=True).to_list():
         ids = manifest.filter(pl.col("source") == src)["episode_id"].unique(
             maintain_order=True).to_list()
-        eps, layouts[src], names[src] = _source_episodes(cfg, root, src, ids)
+        eps, layouts[src], names[src] = _source_episodes(cfg, root, src, ids, cameras,
+                                                         image_size)
         episodes += eps
     if len({(e.state.shape[1], e.action.shape[1]) for e in episodes}) > 1:
         raise TrainingDataError(f"mixture {ratio!r}: sources {sorted(layouts)} have different "
@@ -153,6 +195,16 @@ def policy_dir(data_root: str | os.PathLike[str], ratio: str, head: str) -> Path
     return Path(data_root) / "policies" / parse_ratio(ratio).key / head
 
 
+def policy_overrides(cameras: list[str], encoder: str, size: int) -> dict:
+    """The camera options of the CLI / run config that were given (empty: the preset's)."""
+    out: dict = {"cameras": list(cameras)} if cameras else {}
+    if encoder:
+        out["image_encoder"] = encoder
+    if size:
+        out["image_size"] = size
+    return out
+
+
 def train_mixture_policy(cfg: Config, ratio: str, head: str, preset_name: str = "cpu", *,
                          policy: dict | None = None, train: dict | None = None,
                          resume: bool = False, progress: bool = True):
@@ -164,7 +216,10 @@ def train_mixture_policy(cfg: Config, ratio: str, head: str, preset_name: str = 
 
     out = policy_dir(cfg.root, ratio, head)
     pcfg, tcfg = preset(preset_name, head, policy, {"seed": cfg.train.seed, **(train or {})})
-    ts = build_training_set(cfg.root, cfg, ratio)
-    res = train_policy(ts, out, pcfg, tcfg, DataRoot(cfg.root).cache_dir("text"),
-                       resume=resume and (out / "train_state.pt").is_file(), progress=progress)
+    ts = build_training_set(cfg.root, cfg, ratio, cameras=pcfg.cameras,
+                            image_size=pcfg.image_size)
+    root = DataRoot(cfg.root)
+    res = train_policy(ts, out, pcfg, tcfg, root.cache_dir("text"),
+                       resume=resume and (out / "train_state.pt").is_file(), progress=progress,
+                       image_cache_dir=root.cache_dir("image_features"))
     return res, ts

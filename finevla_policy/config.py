@@ -30,6 +30,12 @@ class PolicyConfig:
     text_slots: int = 8  # instruction tokens in the trunk (resampled); 0 = every token
     lang_dropout: float = 0.1
     head_options: dict[str, Any] = field(default_factory=dict)
+    # the camera path (off by default): camera feature keys of the dataset, frame size,
+    # encoder (none | efficientnet_lite0 | small_cnn), image tokens per camera = grid^2
+    cameras: list[str] = field(default_factory=list)
+    image_size: int = 96
+    image_encoder: str = "none"
+    image_grid: int = 2
     # filled from the training data
     state_dim: int = 0
     action_dim: int = 0
@@ -49,10 +55,39 @@ class PolicyConfig:
             raise ValueError(f"text_slots ({self.text_slots}) must be >= 0")
         if not 0.0 <= self.lang_dropout < 1.0:
             raise ValueError(f"lang_dropout ({self.lang_dropout}) must be in [0, 1)")
+        self._check_camera()
         from finevla_policy.heads import head_names
 
         if self.head not in head_names():
             raise ValueError(f"unknown head {self.head!r}; registered heads: {head_names()}")
+
+    def _check_camera(self) -> None:
+        from finevla_policy.vision import ENCODERS
+
+        if self.image_encoder not in ENCODERS:
+            raise ValueError(f"unknown image_encoder {self.image_encoder!r}; one of {ENCODERS}")
+        if bool(self.cameras) != (self.image_encoder != "none"):
+            raise ValueError(f"cameras {self.cameras} and image_encoder "
+                             f"{self.image_encoder!r} disagree: name cameras with an encoder "
+                             "other than 'none', or neither")
+        if len(set(self.cameras)) != len(self.cameras):
+            raise ValueError(f"cameras {self.cameras}: a camera is named twice")
+        if not 32 <= self.image_size <= 256:
+            raise ValueError(f"image_size ({self.image_size}) must be in [32, 256]")
+        if not 1 <= self.image_grid <= 8:
+            raise ValueError(f"image_grid ({self.image_grid}) must be in [1, 8]")
+
+    @property
+    def camera(self) -> dict[str, Any] | None:
+        """The checkpoint's ``observation.camera`` record (None: state only)."""
+        if not self.cameras:
+            return None
+        from finevla_policy.vision import efficientnet_id
+
+        return {"names": list(self.cameras), "size": self.image_size,
+                "encoder": self.image_encoder, "grid": self.image_grid,
+                "weights": efficientnet_id() if self.image_encoder == "efficientnet_lite0"
+                else None}
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -107,19 +142,22 @@ def _known(cls, d: dict[str, Any], what: str) -> dict[str, Any]:
 PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     "smoke": {
         "policy": {"d_model": 32, "n_layers": 1, "n_heads": 2, "chunk_len": 4,
-                   "exec_horizon": 2, "max_text_tokens": 32, "text_slots": 4},
+                   "exec_horizon": 2, "max_text_tokens": 32, "text_slots": 4,
+                   "cameras": [], "image_size": 64, "image_encoder": "none"},
         "train": {"steps": 30, "batch_size": 16, "warmup_steps": 3, "val_every": 10,
                   "val_batches": 1, "checkpoint_every": 30},
     },
     "cpu": {
         "policy": {"d_model": 128, "n_layers": 2, "n_heads": 4, "chunk_len": 16,
-                   "exec_horizon": 8},
+                   "exec_horizon": 8, "max_text_tokens": 256,
+                   "cameras": [], "image_size": 96, "image_encoder": "none"},
         "train": {"steps": 3000, "batch_size": 64},
     },
     "paper": {
         "policy": {"d_model": 512, "n_layers": 8, "n_heads": 8, "chunk_len": 50,
                    "exec_horizon": 25, "max_text_tokens": 192, "text_slots": 16,
-                   "dropout": 0.1},
+                   "dropout": 0.1, "cameras": [], "image_size": 128,
+                   "image_encoder": "none"},
         "train": {"steps": 60000, "batch_size": 128, "lr": 1e-4, "warmup_steps": 1000,
                   "val_every": 1000, "checkpoint_every": 5000, "device": "cuda"},
     },

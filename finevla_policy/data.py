@@ -17,11 +17,13 @@ class EpisodeArrays:
 
     state:  Float[np.ndarray, "T Ds"] canonical proprio state (+ object state), float32
     action: Float[np.ndarray, "T Da"] canonical absolute action targets, float32
+    images: camera key -> UInt8[np.ndarray, "T 3 S S"] frames (optional; the camera path)
     """
 
     episode_id: str
     state: np.ndarray
     action: np.ndarray
+    images: dict[str, np.ndarray] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         for name in ("state", "action"):
@@ -40,6 +42,15 @@ class EpisodeArrays:
             )
         if self.state.shape[0] < 1:
             raise ValueError(f"episode {self.episode_id}: no frames")
+        for cam, img in self.images.items():
+            if (not isinstance(img, np.ndarray) or img.dtype != np.uint8 or img.ndim != 4
+                    or img.shape[1] != 3 or img.shape[2] != img.shape[3]):
+                raise ValueError(f"episode {self.episode_id}: images[{cam!r}] must be uint8 "
+                                 f"[T, 3, S, S], got {getattr(img, 'dtype', None)} "
+                                 f"{getattr(img, 'shape', type(img).__name__)}")
+            if img.shape[0] != self.state.shape[0]:
+                raise ValueError(f"episode {self.episode_id}: images[{cam!r}] has "
+                                 f"{img.shape[0]} frames but state has {self.state.shape[0]}")
 
 
 @dataclass(frozen=True)
@@ -77,6 +88,13 @@ class TrainingSet:
         da = {e.action.shape[1] for e in self.episodes}
         if len(ds) != 1 or len(da) != 1:
             raise ValueError(f"TrainingSet: episodes disagree on dims: state {ds}, action {da}")
+        cams = {e.episode_id: tuple(sorted((k, v.shape[2]) for k, v in e.images.items()))
+                for e in self.episodes}
+        if len(set(cams.values())) > 1:
+            first = self.episodes[0].episode_id
+            other = next(k for k, v in cams.items() if v != cams[first])
+            raise ValueError(f"TrainingSet: episodes disagree on cameras/sizes: {first} has "
+                             f"{cams[first]}, {other} has {cams[other]}")
         n = len(self.episodes)
         for r in self.rows:
             if not 0 <= r.episode < n:
@@ -93,6 +111,11 @@ class TrainingSet:
     @property
     def action_dim(self) -> int:
         return int(self.episodes[0].action.shape[1])
+
+    @property
+    def cameras(self) -> dict[str, int]:
+        """Camera key -> frame size of the episodes' images (empty: state only)."""
+        return {k: int(v.shape[2]) for k, v in self.episodes[0].images.items()}
 
     @property
     def episode_ids(self) -> list[str]:

@@ -97,3 +97,22 @@ def _fill(arr: np.ndarray, path: Path, group: pl.DataFrame, col: str, fps: float
 def open_frame_cache(path: Path | str) -> np.ndarray:
     """Memory-mapped uint8 [N, 3, size, size]."""
     return np.load(path, mmap_mode="r")
+
+
+def camera_key(dataset_dir: Path | str, name: str) -> str:
+    """The dataset feature of camera ``name``: itself when info.json declares it, else
+    ``observation.images.<name>`` (so ``base_camera`` names the sim's camera)."""
+    info_path = Path(dataset_dir) / "meta" / "info.json"
+    features = json.loads(info_path.read_text()).get("features", {})
+    for key in (name, f"observation.images.{name}"):
+        if features.get(key, {}).get("dtype") == "video":
+            return key
+    videos = sorted(k for k, v in features.items() if v.get("dtype") == "video")
+    raise KeyError(f"{info_path}: no video feature {name!r} (cameras: {videos})")
+
+
+def episode_frame_rows(dataset_dir: Path | str) -> dict[int, tuple[int, int]]:
+    """episode_index -> (first row of the frame cache, length)."""
+    eps = _episodes(Path(dataset_dir))
+    return {int(e): (int(a), int(n)) for e, a, n in
+            eps.select("episode_index", "dataset_from_index", "length").iter_rows()}

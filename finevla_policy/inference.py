@@ -33,6 +33,8 @@ class SteerablePolicy:
         self._encoder = text_encoder
         self._cache = text_cache
         self._text: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self.cameras = list(model.cfg.cameras)
+        self._image_encoder = None  # the frozen EfficientNet, built on first use
 
     @classmethod
     def load(cls, path: Path, device: str = "cpu",
@@ -76,10 +78,27 @@ class SteerablePolicy:
             tokens[i, : len(tok)], mask[i, : len(tok)] = tok, True
         return TextFeatures(tokens, mask, np.stack([self._text[t][1] for t in texts]))
 
+    def _images(self, images, n: int) -> torch.Tensor | None:
+        """The camera inputs built as in training (resize, then the frozen encoder)."""
+        cfg = self.model.cfg
+        if not cfg.cameras:
+            return None
+        if cfg.image_encoder == "efficientnet_lite0" and self._image_encoder is None:
+            from finevla_policy.vision import FrozenImageEncoder
+
+            self._image_encoder = FrozenImageEncoder(cfg.image_size, cfg.image_grid,
+                                                     self.device)
+        from finevla_policy.vision import live_image_inputs
+
+        return torch.from_numpy(live_image_inputs(images, cfg, n, self._image_encoder))
+
     def predict_chunk(self, state: np.ndarray, instruction: str | list[str],
-                      guidance: float = 1.0, seed: int | None = None) -> np.ndarray:
+                      guidance: float = 1.0, seed: int | None = None,
+                      images: dict[str, np.ndarray] | None = None) -> np.ndarray:
         """state [Ds] or [B, Ds] (canonical units) -> actions [H, Da] or [B, H, Da]
-        (canonical units). guidance 1 = conditional; > 1 = classifier-free guidance."""
+        (canonical units). guidance 1 = conditional; > 1 = classifier-free guidance.
+        ``images`` (policies with cameras, ``self.cameras``): camera -> one image or a batch
+        of B, [H, W, 3] / [3, H, W] uint8 at any size (resized as the frame cache does)."""
         state = np.asarray(state, np.float32)
         single = state.ndim == 1
         states = state[None] if single else state
@@ -92,7 +111,8 @@ class SteerablePolicy:
         f = self._features(texts)
         batch = Batch(torch.from_numpy(self.state_norm.normalize(states)),
                       torch.from_numpy(f.tokens), torch.from_numpy(f.mask),
-                      torch.from_numpy(f.pooled)).to(self.device)
+                      torch.from_numpy(f.pooled),
+                      images=self._images(images, len(states))).to(self.device)
         gen = None
         if seed is not None:
             gen = torch.Generator(self.device).manual_seed(int(seed))

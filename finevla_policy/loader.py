@@ -44,12 +44,17 @@ class ChunkSampler:
     repeats)."""
 
     def __init__(self, ts: TrainingSet, episodes: list[int], state_norm: QuantileNorm,
-                 action_norm: QuantileNorm, text: TextTable, chunk_len: int) -> None:
+                 action_norm: QuantileNorm, text: TextTable, chunk_len: int,
+                 images: list[np.ndarray] | None = None) -> None:
+        """``images`` (camera path): per episode of ``ts``, its frames' image inputs
+        [T, C, ...] (uint8 frames or cached features, C cameras); gathered per batch."""
         if not episodes:
             raise ValueError("ChunkSampler: no episodes selected")
         keep = sorted(set(episodes))
         pos = {e: i for i, e in enumerate(keep)}
         eps = [ts.episodes[e] for e in keep]
+        self._images_t = None if images is None else torch.from_numpy(
+            np.concatenate([images[e] for e in keep]))
         self.state = state_norm.normalize(np.concatenate([e.state for e in eps]))
         self.action = action_norm.normalize(np.concatenate([e.action for e in eps]))
         lengths = np.array([len(e.state) for e in eps], np.int64)
@@ -93,11 +98,13 @@ class ChunkSampler:
     def _gather(self, frame_idx, chunk_idx, valid, text_idx) -> Batch:
         ti = torch.from_numpy(text_idx)
         width = int(self.text.lengths[text_idx].max())
+        frames = torch.from_numpy(frame_idx)
         return Batch(
-            state=self._state_t[torch.from_numpy(frame_idx)],
+            state=self._state_t[frames],
             text=self.text.tokens[ti, :width],
             text_mask=self.text.mask[ti, :width],
             pooled=self.text.pooled[ti],
             action=self._action_t[torch.from_numpy(chunk_idx)],
             valid=torch.from_numpy(valid),
+            images=None if self._images_t is None else self._images_t[frames],
         )

@@ -25,7 +25,9 @@ from finevla_policy.heads import TrunkOutput, make_head
 class Batch:
     """state: Float[Tensor, "B Ds"] normalised; text: Float[Tensor, "B L 384"];
     text_mask: Bool[Tensor, "B L"] (True = token); pooled: Float[Tensor, "B 384"];
-    action: Float[Tensor, "B H Da"] normalised targets; valid: Bool[Tensor, "B H"]."""
+    action: Float[Tensor, "B H Da"] normalised targets; valid: Bool[Tensor, "B H"];
+    images (camera path): UInt8[Tensor, "B C 3 S S"] frames (small_cnn) or
+    Float16[Tensor, "B C P 1280"] cached frozen features (efficientnet_lite0), C cameras."""
 
     state: torch.Tensor
     text: torch.Tensor
@@ -33,11 +35,12 @@ class Batch:
     pooled: torch.Tensor
     action: torch.Tensor | None = None
     valid: torch.Tensor | None = None
+    images: torch.Tensor | None = None
 
     def to(self, device: str | torch.device) -> Batch:
-        return Batch(*(None if v is None else v.to(device) for v in
+        return Batch(*(None if v is None else v.to(device, non_blocking=True) for v in
                        (self.state, self.text, self.text_mask, self.pooled, self.action,
-                        self.valid)))
+                        self.valid, self.images)))
 
 
 def state_groups(cfg: PolicyConfig) -> list[tuple[int, int]]:
@@ -74,6 +77,59 @@ class ObservationEncoder(nn.Module):
             h = h * (1 + gb[:, i, 0]) + gb[:, i, 1]
             toks.append(self.out[i](self.act(h)))
         return torch.stack(toks, dim=1)
+
+
+class SmallCNN(nn.Module):
+    """Trainable encoder of uint8 frames [N, 3, S, S] (S = 64..128): four stride-2 3x3
+    convs (GroupNorm, GELU), then average-pooled to grid x grid cells ->
+    [N, grid^2, width]. Pixels are scaled to [-1, 1] here, on the model's device."""
+
+    def __init__(self, grid: int, width: int = 64) -> None:
+        super().__init__()
+        chans = [3, 16, 32, width, width]
+        layers: list[nn.Module] = []
+        for a, b in itertools.pairwise(chans):
+            layers += [nn.Conv2d(a, b, 3, stride=2, padding=1), nn.GroupNorm(min(8, b), b),
+                       nn.GELU()]
+        self.net = nn.Sequential(*layers)
+        self.grid, self.width = grid, width
+
+    def forward(self, pixels: torch.Tensor) -> torch.Tensor:
+        x = pixels.float() * (2.0 / 255.0) - 1.0
+        f = nn.functional.adaptive_avg_pool2d(self.net(x), self.grid)
+        return f.flatten(2).transpose(1, 2)
+
+
+class ImageTokens(nn.Module):
+    """grid^2 tokens per camera: features (cached frozen EfficientNet-Lite0 cells, or the
+    trainable SmallCNN's) -> Linear -> FiLM(pooled instruction, zero-initialised) -> GELU ->
+    Linear, plus a learned embedding per (camera, cell)."""
+
+    def __init__(self, cfg: PolicyConfig) -> None:
+        super().__init__()
+        from finevla_policy.vision import EFFICIENTNET_DIM
+
+        d, cells = cfg.d_model, cfg.image_grid ** 2
+        self.cnn = SmallCNN(cfg.image_grid) if cfg.image_encoder == "small_cnn" else None
+        width = self.cnn.width if self.cnn is not None else EFFICIENTNET_DIM
+        self.inp = nn.Linear(width, d)
+        self.film = nn.Linear(cfg.text_dim, 2 * d)
+        nn.init.zeros_(self.film.weight)
+        nn.init.zeros_(self.film.bias)
+        self.out = nn.Linear(d, d)
+        self.pos = nn.Parameter(torch.randn(len(cfg.cameras) * cells, d) * 0.02)
+        self.act = nn.GELU()
+
+    def forward(self, images: torch.Tensor, pooled: torch.Tensor) -> torch.Tensor:
+        b = images.shape[0]
+        if self.cnn is not None:
+            feats = self.cnn(images.flatten(0, 1))  # [B*C, P, w]
+        else:
+            feats = images.flatten(0, 1).float()
+        h = self.inp(feats).view(b, -1, self.inp.out_features)  # [B, C*P, d]
+        gamma, beta = self.film(pooled)[:, None].chunk(2, dim=-1)
+        h = h * (1 + gamma) + beta
+        return self.out(self.act(h)) + self.pos[None]
 
 
 class TextResampler(nn.Module):
@@ -113,6 +169,10 @@ class SteerableModel(nn.Module):
         self.null_token = nn.Parameter(torch.randn(d) * 0.02)
         self.null_pooled = nn.Parameter(torch.zeros(cfg.text_dim))
         self.obs = ObservationEncoder(cfg)
+        # camera path: image tokens join the observation tokens (own type embedding)
+        self.images = ImageTokens(cfg) if cfg.cameras else None
+        if self.images is not None:
+            self.image_type = nn.Parameter(torch.randn(d) * 0.02)
         n_obs = len(self.obs.groups)
         self.type_emb = nn.Parameter(torch.randn(3, d) * 0.02)  # text, obs, query
         self.obs_pos = nn.Parameter(torch.randn(n_obs, d) * 0.02)
@@ -141,12 +201,23 @@ class SteerableModel(nn.Module):
         t = torch.where(first[..., None], self.null_token.expand_as(t), t)
         mask = torch.where(null_at[:, None], first, tmask)
         pooled = torch.where(null_at[:, None], self.null_pooled.expand_as(pooled), pooled)
-        obs = self.obs(batch.state, pooled) + self.obs_pos[None]
+        obs = self._observation_tokens(batch, pooled)
         q = self.queries[None].expand(b, -1, -1)
-        seq = torch.cat([t + self.type_emb[0], obs + self.type_emb[1], q + self.type_emb[2]], 1)
+        seq = torch.cat([t + self.type_emb[0], obs, q + self.type_emb[2]], 1)
         pad = torch.cat([~mask, mask.new_zeros(b, obs.shape[1] + q.shape[1])], dim=1)
         out = self.norm(self.trunk(seq, src_key_padding_mask=pad))
         return TrunkOutput(out, pad, out[:, -self.cfg.chunk_len:])
+
+    def _observation_tokens(self, batch: Batch, pooled: torch.Tensor) -> torch.Tensor:
+        """State-group tokens, then (camera path) the image tokens, both FiLMed."""
+        obs = self.obs(batch.state, pooled) + self.obs_pos[None] + self.type_emb[1]
+        if self.images is None:
+            return obs
+        if batch.images is None:
+            raise ValueError(f"the policy sees cameras {self.cfg.cameras}: the batch has "
+                             "no images")
+        img = self.images(batch.images, pooled) + self.image_type
+        return torch.cat([obs, img], dim=1)
 
     @staticmethod
     def _apply_null(text, mask, pooled, drop):
@@ -159,7 +230,7 @@ class SteerableModel(nn.Module):
         drop = torch.ones(b, dtype=torch.bool, device=batch.state.device)
         text, mask, pooled = self._apply_null(batch.text[:, :1], batch.text_mask[:, :1],
                                               batch.pooled, drop)
-        return Batch(batch.state, text, mask, pooled)
+        return Batch(batch.state, text, mask, pooled, images=batch.images)
 
     def loss(self, batch: Batch, generator: torch.Generator | None = None) -> torch.Tensor:
         drop = None

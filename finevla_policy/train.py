@@ -23,6 +23,7 @@ from finevla_policy.loader import ChunkSampler, TextTable
 from finevla_policy.model import SteerableModel, count_params
 from finevla_policy.normalize import QuantileNorm
 from finevla_policy.text import TextCache, encoder_id
+from finevla_policy.vision import training_image_inputs
 
 
 @dataclass(frozen=True)
@@ -64,7 +65,8 @@ def text_table(ts: TrainingSet, cache_dir: Path, max_tokens: int) -> TextTable:
     return TextTable.from_features(instructions, TextCache(cache_dir, max_tokens).get(instructions))
 
 
-def _setup(ts: TrainingSet, pcfg: PolicyConfig, tcfg: TrainConfig, text: TextTable) -> _Setup:
+def _setup(ts: TrainingSet, pcfg: PolicyConfig, tcfg: TrainConfig, text: TextTable,
+           images: list[np.ndarray] | None = None) -> _Setup:
     tr, va = split_episodes(len(ts.episodes), tcfg.val_fraction, tcfg.seed)
     s_norm = QuantileNorm.fit(np.concatenate([ts.episodes[i].state for i in tr]))
     a_norm = QuantileNorm.fit(np.concatenate([ts.episodes[i].action for i in tr]))
@@ -72,8 +74,8 @@ def _setup(ts: TrainingSet, pcfg: PolicyConfig, tcfg: TrainConfig, text: TextTab
     pcfg.state_layout = dict(ts.state_layout)
     torch.manual_seed(tcfg.seed)
     model = SteerableModel(pcfg)
-    train = ChunkSampler(ts, tr, s_norm, a_norm, text, pcfg.chunk_len)
-    val = ChunkSampler(ts, va, s_norm, a_norm, text, pcfg.chunk_len) if va else None
+    train = ChunkSampler(ts, tr, s_norm, a_norm, text, pcfg.chunk_len, images)
+    val = ChunkSampler(ts, va, s_norm, a_norm, text, pcfg.chunk_len, images) if va else None
     return _Setup(model, train, val, s_norm, a_norm, (tr, va))
 
 
@@ -141,7 +143,7 @@ def _config_json(s: _Setup, ts: TrainingSet, tcfg: TrainConfig, step: int) -> di
     return {
         "format": ck.FORMAT, "head": p.head, "chunk_len": p.chunk_len,
         "exec_horizon": p.exec_horizon, "state_dim": p.state_dim, "action_dim": p.action_dim,
-        "observation": {"state_layout": p.state_layout, "camera": None},
+        "observation": {"state_layout": p.state_layout, "camera": p.camera},
         "action_names": list(ts.action_names), "text_encoder": encoder_id(),
         "params": count_params(s.model), "step": step, "source": ts.source,
         "policy": p.to_dict(), "train": tcfg.to_dict(),
@@ -179,16 +181,21 @@ def _step(s: _Setup, opt, sched, loop: _Loop, tcfg: TrainConfig) -> float:
 
 def train_policy(ts: TrainingSet, out_dir: Path | str, pcfg: PolicyConfig, tcfg: TrainConfig,
                  text_cache_dir: Path | str, *, resume: bool = False, progress: bool = True,
-                 stop_after: int | None = None) -> TrainResult:
+                 stop_after: int | None = None,
+                 image_cache_dir: Path | str | None = None) -> TrainResult:
     """Train (or resume) into ``out_dir``. ``stop_after`` ends the run early at that step
-    with a checkpoint, as an interruption would (the schedule still spans ``tcfg.steps``)."""
+    with a checkpoint, as an interruption would (the schedule still spans ``tcfg.steps``).
+    Camera path: the frozen encoder's features are cached in ``image_cache_dir`` (default:
+    ``image_features/`` next to the text cache) before the loop starts."""
     from tqdm.auto import tqdm
 
     out_dir = Path(out_dir)
     if tcfg.threads:
         torch.set_num_threads(tcfg.threads)
     text = text_table(ts, Path(text_cache_dir), pcfg.max_text_tokens)
-    s = _setup(ts, pcfg, tcfg, text)
+    img_cache = Path(image_cache_dir or Path(text_cache_dir).parent / "image_features")
+    images = training_image_inputs(ts, pcfg, img_cache, tcfg.device, progress)
+    s = _setup(ts, pcfg, tcfg, text, images)
     s.model.to(tcfg.device).train()
     opt, sched = _optimizer(s.model, tcfg)
     loop = _resume(out_dir, s, opt, sched, tcfg) if resume else _fresh_loop(tcfg)

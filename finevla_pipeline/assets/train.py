@@ -6,6 +6,7 @@ are ``finevla_policy``; the TrainingSet comes from ``finevla_pipeline.train_data
 
 # no "from __future__ import annotations": Dagster reads the run-config annotation
 import dagster as dg
+from pydantic import Field
 
 from finevla_pipeline.assets.common import FineVLAResource, timed
 from finevla_pipeline.mixtures.ratios import RATIO_KEYS
@@ -26,6 +27,10 @@ class TrainRunConfig(dg.Config):
     device: str = ""
     threads: int = 0
     resume: bool = False
+    # the camera path (empty / "" / 0 = the preset's: state only)
+    cameras: list[str] = Field(default_factory=list)
+    image_encoder: str = ""
+    image_size: int = 0
 
 
 def _overrides(rc: TrainRunConfig) -> dict:
@@ -43,12 +48,15 @@ def _overrides(rc: TrainRunConfig) -> dict:
                       "(OFT or flow matching): weights, config, normalisation, loss curve.")
 def policy_checkpoints(context: dg.AssetExecutionContext, config: TrainRunConfig,
                        finevla: FineVLAResource) -> dg.MaterializeResult:
-    from finevla_pipeline.train_data import train_mixture_policy
+    from finevla_pipeline.train_data import policy_overrides, train_mixture_policy
 
     keys = context.partition_key.keys_by_dimension
     ratio, head = keys["ratio"], keys["head"]
     with timed() as t:
         res, ts = train_mixture_policy(finevla.config(), ratio, head, config.preset,
+                                       policy=policy_overrides(config.cameras,
+                                                               config.image_encoder,
+                                                               config.image_size),
                                        train=_overrides(config), resume=config.resume,
                                        progress=False)
     context.log.info(f"policy {ratio}/{head}: {res.steps} steps, train loss "
@@ -62,6 +70,7 @@ def policy_checkpoints(context: dg.AssetExecutionContext, config: TrainRunConfig
         "episodes": len(ts.episodes), "rows": len(ts.rows),
         "train_episodes": res.train_episodes, "val_episodes": res.val_episodes,
         "state_dim": ts.state_dim, "action_dim": ts.action_dim,
+        "cameras": ", ".join(ts.cameras) or "none",
         "loss_plot": dg.MetadataValue.md(_img(res.out_dir / "loss.png"))})
 
 

@@ -2,6 +2,8 @@
 
     finevla train --ratio 1:2 --head oft [--preset cpu] [--steps N] [--batch-size B]
                   [--device cuda] [--threads T] [--resume]
+                  [--camera base_camera --image-encoder small_cnn|efficientnet_lite0
+                   --image-size 96]
 
 Writes ``<data_root>/policies/<ratio>/<head>/`` (same as materializing the
 ``policy_checkpoints`` partition, without a Dagster run). ``--config PATH`` picks the
@@ -32,14 +34,21 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: default)")
     p.add_argument("--resume", action="store_true", help="continue from train_state.pt")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--camera", action="append", default=[],
+                   help="camera path: a camera of the source dataset (repeatable), e.g. "
+                        "base_camera; needs --image-encoder")
+    p.add_argument("--image-encoder", default="",
+                   choices=["", "none", "small_cnn", "efficientnet_lite0"])
+    p.add_argument("--image-size", type=int, default=0, help="frame size in px (64-128)")
     return p
+
 
 
 def main(argv: list[str] | None = None) -> int:
     a = _parser().parse_args(argv)
     from finevla_pipeline.config import config_path_from_env
     from finevla_pipeline.mixtures.ratios import parse_ratio
-    from finevla_pipeline.train_data import train_mixture_policy
+    from finevla_pipeline.train_data import policy_overrides, train_mixture_policy
 
     try:
         parse_ratio(a.ratio)
@@ -51,6 +60,8 @@ def main(argv: list[str] | None = None) -> int:
             "threads": a.threads}
     try:
         res, ts = train_mixture_policy(cfg, a.ratio, a.head, a.preset,
+                                       policy=policy_overrides(a.camera, a.image_encoder,
+                                                               a.image_size),
                                        train={k: v for k, v in over.items() if v},
                                        resume=a.resume, progress=not a.quiet)
     except (FileNotFoundError, ValueError) as exc:
