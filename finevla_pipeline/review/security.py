@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime as dt
+import functools
 import hashlib
 import hmac
 import os
@@ -137,13 +138,13 @@ def login(store: ReviewStore, name: str, password: str) -> tuple[str, Principal]
     name = name[:64]
     with store.session() as s:
         if _recent_failures(s, name) >= MAX_FAILED_LOGINS:
-            verify_password(_DUMMY_HASH, password)  # same cost: the time tells nothing
+            verify_password(_dummy_hash(), password)  # same cost: the time tells nothing
             store.audit(s, name, "login_throttled")
             s.commit()
             return None
         rv = s.scalar(select(Reviewer).where(Reviewer.name == name))
         usable = rv is not None and rv.active and not rv.is_bot
-        checked = verify_password(rv.password_hash if usable and rv else _DUMMY_HASH, password)
+        checked = verify_password(rv.password_hash if usable and rv else _dummy_hash(), password)
         ok = usable and checked
         store.audit(s, name, "login" if ok else "login_failed")
         if not ok:
@@ -158,7 +159,11 @@ def login(store: ReviewStore, name: str, password: str) -> tuple[str, Principal]
         return sid, Principal(rv.id, rv.name, csrf)
 
 
-_DUMMY_HASH = hash_password("not-a-real-password")
+@functools.cache
+def _dummy_hash() -> str:
+    """The hash checked for unknown accounts, made on first use (not at import: importing the
+    code location would pay an argon2 hash)."""
+    return hash_password("not-a-real-password")
 
 
 def logout(store: ReviewStore, sid: str) -> None:
