@@ -25,9 +25,11 @@ signals by the propagation gate's ``review.label_facts.signal_facts``; see
 :func:`finevla_pipeline.dedupe.pipeline.fact_key`), every cluster is split into its
 members' distinct keys, so no cluster mixes strategies the instruction can name. A member
 without facts (``None``: the annotator failed) stays with the others of its cluster that
-have none. Before the split, DTW clusters whose members all share one known key are merged
-(``merge_uniform``): the facts say one label fits them all (on the sim suite: two DTW
-shapes of one top approach, 1.2–1.9 apart). The action-only DTW cannot see which of two
+have none. Before the split, the nested cut's clusters of one paper-cut cluster whose
+members all share one known key are merged again (``merge_uniform``): the facts say one
+label fits them all (on the sim suite: two DTW shapes of one top approach, 1.2–1.9 apart).
+The paper cut itself is never undone (on the real G1 recordings every member has the same
+few observable facts, and its two clusters stay). The action-only DTW cannot see which of two
 cubes at random positions moved, nor a 90 deg tilt next to a retry; the facts can.
 
 Edge cases, each with its reason in :class:`Clustering`:
@@ -82,6 +84,7 @@ class Clustering:
     heights: np.ndarray  # Float[np.ndarray, "N-1"], merge heights in merge order
     cut_height: float | None  # None: nothing was cut
     rule: str  # how k was chosen
+    top: np.ndarray | None = None  # the paper cut's labels (what the nested cut refined)
 
 
 def check_matrix(M: np.ndarray, what: str = "distance matrix") -> np.ndarray:
@@ -162,23 +165,27 @@ def _refine(M: np.ndarray, members: np.ndarray, spec: ClusterSpec, depth: int = 
 
 
 def split_by_facts(labels: np.ndarray, keys: Sequence[Hashable | None],
-                   merge_uniform: bool = True) -> tuple[np.ndarray, int]:
+                   merge_uniform: bool = True, parents: np.ndarray | None = None
+                   ) -> tuple[np.ndarray, int]:
     """Each cluster of ``labels`` split into its members' distinct ``keys`` (None is a key
     like any other); relabelled by size. With ``merge_uniform``, clusters whose members all
-    share one known key are first merged with the other clusters of that same uniform key:
-    a DTW split the facts do not support at all is undone (a non-uniform cluster is kept
-    apart: there the DTW corroborates a difference the facts may have misread). Returns the
-    labels and the change in the number of clusters."""
+    share one known key are first merged with the other clusters of that same uniform key
+    and the same parent (``parents``: one label per member, the cut the clusters refine;
+    None: one parent): a refinement the facts do not support at all is undone (a
+    non-uniform cluster is kept apart: there the DTW corroborates a difference the facts
+    may have misread). Returns the labels and the change in the number of clusters."""
     labels = np.asarray(labels)
     if len(keys) != labels.size:
         raise ValueError(f"split_by_facts: {len(keys)} fact keys for {labels.size} members")
+    parent = np.zeros(labels.size, np.int64) if parents is None else np.asarray(parents)
     base = {int(c): int(c) for c in np.unique(labels)}
     if merge_uniform:
-        owner: dict[Hashable, int] = {}
+        owner: dict[tuple[int, Hashable], int] = {}
         for c in base:
-            ks = {keys[i] for i in np.flatnonzero(labels == c)}
+            idx = np.flatnonzero(labels == c)
+            ks = {keys[i] for i in idx}
             if len(ks) == 1 and None not in ks:
-                base[c] = owner.setdefault(ks.pop(), c)
+                base[c] = owner.setdefault((int(parent[idx[0]]), ks.pop()), c)
     groups: dict[tuple[int, Hashable], int] = {}
     raw = np.asarray([groups.setdefault((base[int(c)], k), len(groups))
                       for c, k in zip(labels.tolist(), keys, strict=True)], np.int64)
@@ -193,9 +200,9 @@ def cluster_matrix(M: np.ndarray, spec: ClusterSpec | None = None,
     cl = _cut(check_matrix(M), spec)
     if fact_keys is None or not spec.split_facts:
         return cl
-    labels, extra = split_by_facts(cl.labels, fact_keys, spec.merge_uniform)
+    labels, extra = split_by_facts(cl.labels, fact_keys, spec.merge_uniform, cl.top)
     return Clustering(labels, int(labels.max()) + 1, cl.heights, cl.cut_height,
-                      f"{cl.rule}; {extra:+d} cluster(s) by signal facts")
+                      f"{cl.rule}; {extra:+d} cluster(s) by signal facts", cl.top)
 
 
 def _cut(M: np.ndarray, spec: ClusterSpec) -> Clustering:
@@ -203,7 +210,8 @@ def _cut(M: np.ndarray, spec: ClusterSpec) -> Clustering:
     if n == 0:
         raise ValueError("distance matrix: no trajectories to cluster")
     if n == 1:
-        return Clustering(np.zeros(1, np.int64), 1, np.zeros(0), None, "one trajectory")
+        return Clustering(np.zeros(1, np.int64), 1, np.zeros(0), None, "one trajectory",
+                          np.zeros(1, np.int64))
     Z = linkage(squareform(M, checks=False), method="average")
     heights = Z[:, 2].copy()
     i, rule = choose_cut(heights, _dup_tol(heights, spec))
@@ -212,7 +220,7 @@ def _cut(M: np.ndarray, spec: ClusterSpec) -> Clustering:
            else fcluster(Z, t=cut, criterion="distance"))
     if spec.cut == "paper":
         labels = _relabel(top)
-        return Clustering(labels, int(labels.max()) + 1, heights, cut, f"paper: {rule}")
+        return Clustering(labels, int(labels.max()) + 1, heights, cut, f"paper: {rule}", labels)
     raw = np.zeros(n, np.int64)
     parts = [p for g in np.unique(top) for p in _refine(M, np.flatnonzero(top == g), spec)]
     for k, p in enumerate(parts):
@@ -221,7 +229,7 @@ def _cut(M: np.ndarray, spec: ClusterSpec) -> Clustering:
     k = int(labels.max()) + 1
     extra = len(parts) - len(np.unique(top))
     return Clustering(labels, k, heights, cut, f"nested: {rule}; {extra} nested split(s) "
-                                               f"at gap >= {spec.nested_gap:g}")
+                                               f"at gap >= {spec.nested_gap:g}", _relabel(top))
 
 
 def medoid(M: np.ndarray, members: np.ndarray) -> int:

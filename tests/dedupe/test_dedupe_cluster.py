@@ -227,6 +227,11 @@ def test_split_by_facts_and_uniform_merge() -> None:
     groups = {tuple(np.flatnonzero(lab == c)) for c in range(lab.max() + 1)}
     assert groups == {(0, 1), (2,), (3, 4, 5, 6), (7,)} and extra == 0
     assert lab.tolist() == [1, 1, 2, 0, 0, 0, 0, 3]  # by size, then first member
+    # ... but only inside one parent (the paper cut they refine): across two, they stay
+    parents = np.array([0, 0, 0, 0, 0, 1, 1, 1])
+    lab, _ = split_by_facts(dtw, keys, parents=parents)
+    groups = {tuple(np.flatnonzero(lab == c)) for c in range(lab.max() + 1)}
+    assert groups == {(0, 1), (2,), (3, 4), (5, 6), (7,)}
     with pytest.raises(ValueError, match="2 fact keys for 3 members"):
         split_by_facts(np.zeros(3), ["a", "b"])
 
@@ -241,6 +246,10 @@ def test_cluster_matrix_splits_by_facts() -> None:
     cl = cluster_matrix(M, fact_keys=keys)
     assert cl.k == 2 and cl.labels.tolist() == [0, 0, 0, 1, 1, 1] and "signal facts" in cl.rule
     assert cluster_matrix(M, ClusterSpec(split_facts=False), keys).k == 1
+    # two DTW blocks, both with one fact key: the paper cut between them is never undone
+    M2 = np.where(np.arange(6)[:, None] // 3 == np.arange(6)[None, :] // 3, 1.0, 9.0)
+    np.fill_diagonal(M2, 0.0)
+    assert cluster_matrix(M2, fact_keys=["arm=right"] * 6).k == 2
 
 
 class _F:  # stands in for review.label_facts.Facts (attributes only)
