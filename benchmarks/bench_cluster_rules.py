@@ -60,13 +60,14 @@ def planted_rows(seeds: int, first: int) -> list[dict]:
     return rows
 
 
-def _uncovered(tm, cl, y: list[str]) -> list[str]:
-    """Variant x retry combinations with >= 3 members and no representative."""
+def _reps(tm, cl, y: list[str]) -> tuple[int, list[str]]:
+    """Representatives, and the variant x retry combinations with >= 3 members and none."""
     df = member_table(tm.task, tm.task_id, list(tm.episode_ids), tm.distances, cl,
                       np.ones(len(y)))
     pos = {e: i for i, e in enumerate(tm.episode_ids)}
-    covered = {y[pos[e]] for e in df.filter(df["is_representative"])["episode_id"]}
-    return sorted(c for c in set(y) if y.count(c) >= 3 and c not in covered)
+    reps = df.filter(df["is_representative"])["episode_id"]
+    covered = {y[pos[e]] for e in reps}
+    return len(reps), sorted(c for c in set(y) if y.count(c) >= 3 and c not in covered)
 
 
 def sim_rows(cfg, source: str) -> list[dict]:
@@ -85,9 +86,10 @@ def sim_rows(cfg, source: str) -> list[dict]:
                 "zone": [fact_key(facts(e), FACTOR_NAMES, True) for e in tm.episode_ids]}
         for name, (spec, kk) in SIM_RULES.items():
             cl = cluster_matrix(tm.distances, spec, keys[kk] if kk else None)
+            n_reps, missing = _reps(tm, cl, y)
             rows.append({"set": f"{source} {tm.task_id}", "rule": name, "k": cl.k,
                          "true_k": len(set(y)), "ari": adjusted_rand_score(y, cl.labels),
-                         "uncovered": ", ".join(_uncovered(tm, cl, y)) or "-"})
+                         "reps": n_reps, "uncovered": ", ".join(missing) or "-"})
     return rows
 
 
@@ -112,7 +114,7 @@ def main() -> None:
     agg = [pl.col("ari").mean().round(3).alias("ari_mean"), pl.col("ari").min().round(3)
            .alias("ari_min"), pl.col("k").min().alias("k_min"), pl.col("k").max().alias("k_max")]
     if "true_k" in df.columns:
-        agg += [pl.col("true_k").max(), pl.col("uncovered").first()]
+        agg += [pl.col("true_k").max(), pl.col("reps").sum(), pl.col("uncovered").first()]
     out = df.group_by("set", "rule", maintain_order=True).agg(agg)
     with pl.Config(tbl_rows=200, tbl_width_chars=200, fmt_str_lengths=60):
         print(out)
