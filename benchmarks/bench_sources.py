@@ -12,7 +12,10 @@ an EEF pose and joint commands at ``--joint-hz``. Measured in the same run:
 - ``decode rosbags``: every message read and deserialized by ``rosbags`` (``AnyReader``);
 - ``convert``: ``prepare_mcap`` end to end (read, resample, JPEG decode, LeRobot write with
   h264 video), and its two halves, ``read+resample`` (``bag_episodes``) and the LeRobot
-  write of those frames.
+  write of those frames, the write twice: with our encoder thread
+  (``finevla_pipeline.sources.video_encode.FrameEncoder``, what the converter uses) and,
+  as the peer, with LeRobot's own streaming encoder thread (PIL frame conversion, its
+  running image statistics).
 
 Real-time factor = recorded seconds / conversion seconds (target >= 5 on 2 cores).
 """
@@ -22,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import sys
 import tempfile
 import time
@@ -71,7 +75,10 @@ def decode_rosbags(bag: Path) -> int:
     return n
 
 
-def convert_halves(bag: Path, spec: McapSpec, out: Path) -> tuple[float, float]:
+def convert_halves(bag: Path, spec: McapSpec, out: Path) -> dict:
+    """``bag_episodes`` alone, then the LeRobot write of its episodes twice: with our
+    encoder thread (``FrameEncoder``, what the converter uses) and with LeRobot's own
+    (``lerobot_encoder=True``), each as (wall s, CPU s of all threads)."""
     from finevla_pipeline.sources.writer import Layout, image_size, write_dataset
 
     eps, t_read = _timed(lambda: list(bag_episodes(bag, spec, bag.name)))
@@ -80,8 +87,12 @@ def convert_halves(bag: Path, spec: McapSpec, out: Path) -> tuple[float, float]:
         return Layout(fps=int(spec.fps), state_dim=ep.state.shape[1],
                       action_dim=ep.action.shape[1],
                       cameras={c: image_size(v[0]) for c, v in ep.images.items()})
-    _, t_write = _timed(lambda: write_dataset(out, eps, layout_of, "bench/halves", "x", "bench"))
-    return t_read, t_write
+    out_rows = {"read_resample_s": t_read}
+    for name, lerobot in (("lerobot_encoder", True), ("ours", False)):
+        _, wall, cpu, _ = _cpu_timed(lambda name=name, lerobot=lerobot: write_dataset(
+            out / name, eps, layout_of, "bench/halves", "x", "bench", lerobot_encoder=lerobot))
+        out_rows |= {f"write_{name}_s": wall, f"write_{name}_cpu_s": cpu}
+    return out_rows
 
 
 def main() -> int:
@@ -107,14 +118,16 @@ def main() -> int:
 
     _, t_conv, cpu_conv, cpu_main = _cpu_timed(
         lambda: prepare_mcap(tmp / "bags", spec, tmp / "out", "bench/mcap"))
-    t_read, t_write = convert_halves(bag, spec, tmp / "halves")
+    halves = convert_halves(bag, spec, tmp / "halves")
     rows = {
         "messages": n_ours, "bag_mib": round(size_mb, 1),
         "decode_ours_s": round(t_ours, 2), "decode_rosbags_s": round(t_rb, 2),
         "decode_ours_msgs_per_s": round(n_ours / t_ours), "decode_rosbags_msgs_per_s":
             round(n_rb / t_rb), "ours_vs_rosbags": round(t_rb / t_ours, 2),
         "convert_s": round(t_conv, 2), "real_time_factor": round(args.seconds / t_conv, 2),
-        "read_resample_s": round(t_read, 2), "lerobot_write_s": round(t_write, 2),
+        **{k: round(v, 2) for k, v in halves.items()},
+        "write_cpu_ours_vs_lerobot_encoder": round(
+            halves["write_ours_cpu_s"] / halves["write_lerobot_encoder_cpu_s"], 2),
         "convert_cpu_s": round(cpu_conv, 2), "convert_main_thread_cpu_s": round(cpu_main, 2),
         "cpu_s_per_recorded_s": round(cpu_conv / args.seconds, 3),
         # with the machine to itself, 2 cores run the conversion in at least
@@ -134,10 +147,14 @@ def main() -> int:
           f"factor <= {rows['real_time_factor_2_idle_cores_bound']:.2f}")
     print(f"# {rows['cpus']} CPUs, 1-min load average {rows['load_average_1min']} "
           "(other work on the machine slows every wall time)")
-    print(f"{'  read + resample':<24}{t_read:>9.2f}")
-    print(f"{'  LeRobot write (h264)':<24}{t_write:>9.2f}")
+    print(f"{'  read + resample':<24}{halves['read_resample_s']:>9.2f}")
+    for name, label in (("ours", "ours (FrameEncoder)"), ("lerobot_encoder", "LeRobot's encoder")):
+        print(f"{'  write, ' + label:<34}{halves[f'write_{name}_s']:>7.2f} s wall, "
+              f"{halves[f'write_{name}_cpu_s']:.2f} s CPU")
+    print(f"# write CPU, ours / LeRobot's encoder: {rows['write_cpu_ours_vs_lerobot_encoder']:.2f}")
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2) + "\n")
+    shutil.rmtree(tmp, ignore_errors=True)
     return 0
 
 

@@ -30,6 +30,7 @@ CONVERTER_VERSION = 1
 STATE_KEY = "observation.state"
 VIDEO_GOP = 2  # LeRobot's default: a keyframe every 2 frames, for random access in training
 ACTION_KEY = "action"
+ENCODER_QUEUE = 64  # frames per camera between add_frame and the encoder (back-pressure)
 
 
 class ConversionError(RuntimeError):
@@ -111,15 +112,18 @@ def _prefetched(items: Sequence, fn: Callable, pool, ahead: int = 8):
         yield futures.popleft().result()
 
 
-def _wait_for_encoder(ds, limit: int = 64) -> None:
-    """Back-pressure: LeRobot's streaming encoder drops a frame when its queue is full, and
-    a queue that is never full holds every decoded frame; wait while it holds ``limit``."""
+def _bounded_feed(enc):
+    """LeRobot's encoder (the benchmark's peer) drops a frame when its queue is full, and a
+    queue that is never full holds every decoded frame: wait while it holds ENCODER_QUEUE."""
     import time
 
-    enc = getattr(getattr(ds, "writer", None), "_streaming_encoder", None)
-    queues = getattr(enc, "_frame_queues", None) or {}
-    while any(q.qsize() > limit for q in queues.values()):
-        time.sleep(0.002)
+    feed = enc.feed_frame
+
+    def bounded(key, image):
+        while enc._frame_queues[key].qsize() > ENCODER_QUEUE:
+            time.sleep(0.002)
+        feed(key, image)
+    return bounded
 
 
 def image_size(img: np.ndarray | bytes) -> tuple[int, int]:
@@ -183,8 +187,6 @@ def _add_episode(ds, ep: Episode, layout: Layout, pool) -> None:
         frame = {STATE_KEY: state[t], ACTION_KEY: action[t], "task": ep.task}
         for cam, key in keys.items():
             frame[key] = next(frames[cam])
-        if keys:
-            _wait_for_encoder(ds)
         ds.add_frame(frame)
     ds.save_episode(parallel_encoding=False)
 
@@ -198,14 +200,15 @@ def _conversion_row(origin: str, index: int | None, reason: str | None, n: int,
 
 def write_dataset(out_dir: str | os.PathLike[str], items: Iterable[Episode | Rejected],
                   layout_of: Callable[[Episode], Layout], repo_id: str, digest: str,
-                  where: str) -> Path:
+                  where: str, *, lerobot_encoder: bool = False) -> Path:
     """Write every :class:`Episode` of ``items`` (rejections are only recorded) as one LeRobot
     v3.0 dataset at ``out_dir``; ``layout_of`` fixes the layout from the first episode.
-    An episode whose shapes differ from the first is rejected (``shape_mismatch``)."""
-    from concurrent.futures import ThreadPoolExecutor
+    An episode whose shapes differ from the first is rejected (``shape_mismatch``).
 
-    from lerobot.configs.video import RGBEncoderConfig
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    Videos go through :class:`~finevla_pipeline.sources.video_encode.FrameEncoder` (LeRobot's
+    streaming encoder without its PIL round trip, same stream); ``lerobot_encoder=True`` uses
+    LeRobot's own (the benchmark's peer)."""
+    from concurrent.futures import ThreadPoolExecutor
 
     _quiet()
     out = Path(out_dir)
@@ -218,12 +221,7 @@ def write_dataset(out_dir: str | os.PathLike[str], items: Iterable[Episode | Rej
                 continue
             if ds is None:
                 layout = layout_of(item)
-                ds = LeRobotDataset.create(
-                    repo_id, fps=layout.fps, features=features(layout), root=tmp / "ds",
-                    robot_type=layout.robot_type, use_videos=bool(layout.cameras),
-                    rgb_encoder=RGBEncoderConfig(vcodec="h264", preset="ultrafast", g=VIDEO_GOP)
-                    if layout.cameras else None,
-                    streaming_encoding=bool(layout.cameras), encoder_queue_maxsize=100_000)
+                ds = _create(repo_id, layout, tmp / "ds", lerobot_encoder)
             assert layout is not None
             bad = _mismatch(item, layout)
             if bad:
@@ -237,6 +235,26 @@ def write_dataset(out_dir: str | os.PathLike[str], items: Iterable[Episode | Rej
         (tmp / MARKER).write_text(json.dumps({"hash": digest, "converter": CONVERTER_VERSION,
                                               "source": where}, indent=2) + "\n")
     return out
+
+
+def _create(repo_id: str, layout: Layout, root: Path, lerobot_encoder: bool):
+    """An empty LeRobot dataset of ``layout`` at ``root``: h264, streaming encoding."""
+    from lerobot.configs.video import RGBEncoderConfig
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from finevla_pipeline.sources.video_encode import ConvertedDataset
+
+    cls = LeRobotDataset if lerobot_encoder else ConvertedDataset
+    ds = cls.create(
+        repo_id, fps=layout.fps, features=features(layout), root=root,
+        robot_type=layout.robot_type, use_videos=bool(layout.cameras),
+        rgb_encoder=RGBEncoderConfig(vcodec="h264", preset="ultrafast", g=VIDEO_GOP)
+        if layout.cameras else None,
+        streaming_encoding=bool(layout.cameras),
+        encoder_queue_maxsize=100_000 if lerobot_encoder else ENCODER_QUEUE)
+    if lerobot_encoder and layout.cameras:
+        ds.writer._streaming_encoder.feed_frame = _bounded_feed(ds.writer._streaming_encoder)
+    return ds
 
 
 def _mismatch(ep: Episode, layout: Layout) -> str | None:
@@ -274,6 +292,29 @@ def _finish(ds, rows: list[dict], tmp: Path, where: str) -> None:
 def read_conversion(dataset_dir: str | os.PathLike[str]) -> pl.DataFrame:
     """The per-input-episode table written beside a converted dataset."""
     return pl.read_parquet(Path(dataset_dir) / CONVERSION)
+
+
+REJECTED_SCHEMA = {"episode_id": pl.String, "origin": pl.String, "stage": pl.String,
+                   "kept": pl.Boolean, "reason": pl.String, "reason_code": pl.String,
+                   "frames": pl.Int64, "start_s": pl.Float64}
+
+
+def rejected_inputs(dataset_dir: str | os.PathLike[str] | None, source: str) -> pl.DataFrame:
+    """One row per input episode the converter rejected (``raw/<source>/rejected.parquet``):
+    ``episode_id`` ``<source>/input:<origin>`` (it has no episode index), ``stage``
+    ``raw_episodes``, ``kept`` false, the reason and its code. Empty for a dataset without a
+    conversion table (``None``: a source that is not converted)."""
+    path = None if dataset_dir is None else Path(dataset_dir) / CONVERSION
+    if path is None or not path.is_file():
+        return pl.DataFrame(schema=REJECTED_SCHEMA)
+    try:
+        conv = pl.read_parquet(path).filter(~pl.col("kept"))
+    except (OSError, pl.exceptions.PolarsError) as err:
+        raise ConversionError(f"{path}: unreadable conversion table: {err}") from None
+    return conv.select(
+        (pl.lit(f"{source}/input:") + pl.col("origin")).alias("episode_id"), "origin",
+        pl.lit("raw_episodes").alias("stage"), "kept", "reason", "reason_code", "frames",
+        "start_s").cast(REJECTED_SCHEMA)
 
 
 def zoh_next_state(state: np.ndarray) -> np.ndarray:
