@@ -1,7 +1,9 @@
 """Ingest and canonical assets (per source partition).
 
 - ``raw_episodes``: the source as a LeRobot v3.0 dataset (v3.0 in place, v2.1 converted
-  into ``raw/<source>/dataset``, maniskill generated) + ``raw/<source>/index.parquet``.
+  into ``raw/<source>/dataset``, maniskill generated) + ``raw/<source>/index.parquet``
+  (its episodes) + ``raw/<source>/rejected.parquet`` (the input episodes an MCAP/HDF5
+  conversion rejected, one row each with its reason; empty for other formats).
 - ``canonical_episodes``: ``canonical/<source>/frames.parquet`` + ``episodes.parquet``,
   with four asset checks (unit quaternions, no NaN/inf, every raw episode exactly once,
   frames complete and in order per episode). The checks run before the output is swapped
@@ -28,6 +30,8 @@ from finevla_pipeline.canonical import checks
 from finevla_pipeline.storage import atomic_dir, write_parquet
 
 CHECK_NAMES = ("unit_quaternions", "all_finite", "episodes_complete", "frames_ordered")
+CONVERTED = ("mcap", "hdf5")  # formats converted by finevla_pipeline.sources.writer
+REJECTED = "rejected.parquet"  # raw/<source>/: input episodes the converter rejected
 
 
 def video_gate(setting: str) -> str:
@@ -39,21 +43,32 @@ def video_gate(setting: str) -> str:
 
 
 @dg.asset(partitions_def=source_partitions, group_name="ingest", kinds={"lerobot", "parquet"},
-          description="Source as a LeRobot v3.0 dataset + raw/<source>/index.parquet.")
+          description="Source as a LeRobot v3.0 dataset + raw/<source>/index.parquet "
+                      "(+ rejected.parquet: input episodes the conversion rejected).")
 def raw_episodes(context: dg.AssetExecutionContext, finevla: FineVLAResource
                  ) -> dg.MaterializeResult:
     from finevla_pipeline.sources import prepare_source
     from finevla_pipeline.sources.lerobot import build_index
+    from finevla_pipeline.sources.writer import rejected_inputs
 
     cfg, root = finevla.config_and_root()
     src = cfg.source(context.partition_key)
     with timed() as t:
         dataset_dir = prepare_source(cfg, src, root)
         index = build_index(dataset_dir, src.name, video=src.video)
+        # converted sources: the input episodes the converter rejected, with their reasons
+        rejected = rejected_inputs(dataset_dir if src.format in CONVERTED else None, src.name)
         path = write_parquet(index, root.raw_index(src.name))
-    context.log.info(f"{src.name}: {index.height} episodes from {dataset_dir}")
+        rejected_path = write_parquet(rejected, root.raw_dir(src.name) / REJECTED)
+    context.log.info(f"{src.name}: {index.height} episodes from {dataset_dir}, "
+                     f"{rejected.height} input episodes rejected")
     return dg.MaterializeResult(metadata={
+        "episodes_in": index.height + rejected.height,
         "episodes": index.height,
+        "rejected": rejected.height,
+        "rejected_by_reason": counts_by(rejected, "reason_code"),
+        "rejected_table": dg.MetadataValue.path(str(rejected_path)),
+        "rejected_preview": md_preview(rejected.select("origin", "reason")),
         "frames": int(index["length"].sum()) if index.height else 0,
         "tasks": index["task"].n_unique() if index.height else 0,
         "video_status": counts_by(index, "video_status"),

@@ -47,13 +47,18 @@ def source_data(root: Path, source: str) -> dict[str, Any]:
     """Data section of one source: episodes in / kept / rejected by reason, clusters,
     representatives, words per instruction raw -> FG, verdicts, propagated labels."""
     index = _read(root / "raw" / source / "index.parquet")
+    # input episodes an MCAP/HDF5 conversion rejected (raw_episodes; not in the index)
+    raw_rej = _read(root / "raw" / source / "rejected.parquet")
+    n_raw_rej = 0 if raw_rej is None else raw_rej.height
     canon = _read(root / "canonical" / source / "episodes.parquet")
     clusters = _read(root / "clusters" / f"{source}.parquet")
     verified = _read(root / "verified" / f"{source}.parquet")
     out: dict[str, Any] = {"source": source,
-                           "episodes_in": None if index is None else index.height}
+                           "episodes_in": None if index is None else index.height + n_raw_rej}
     if canon is not None:
         rej = canon.filter(~pl.col("kept"))
+        if n_raw_rej:
+            rej = pl.concat([rej.select("reason_code"), raw_rej.select("reason_code")])
         out |= {"kept": int(canon["kept"].sum()), "rejected": rej.height,
                 "rejected_by_reason": _counts(rej, "reason_code")}
     if clusters is not None:
