@@ -11,6 +11,15 @@ checks that our fast Euclidean variant equals dtaidistance's distances to 1e-9 r
 and reports the fast path's accuracy against the bit-exact path and the polynomial arccos
 against libm's on the same workload. This is a benchmark, not a timed test: on a shared
 machine compare the ratios of one run.
+
+``--ab [REV]`` (issue 14) times, in the same process and interleaved rounds, the fast full
+quaternion cost of this tree against the kernel at git revision REV (default ``8c0251b^``,
+the last dot-form kernel before the exact-zero rotation term; its single-module
+``finevla_pipeline/dedupe/dtw.py`` is imported from ``git show`` under another name), plus
+this tree's kernel with the earlier rotation-term forms (``rotation="chord"``, the first
+exact-zero version; ``"legacy"``, the old instruction sequence on today's gather), on one
+thread (CPU time of the thread, robust to other processes' load) and on ``--threads``
+(wall time), and checks the values agree.
 """
 
 from __future__ import annotations
@@ -57,6 +66,92 @@ def best_of_rounds(fns: dict, rounds: int) -> tuple[dict[str, float], dict[str, 
     return best, res
 
 
+OLD_REV = "8c0251b^"
+OLD_PATH = "finevla_pipeline/dedupe/dtw.py"
+
+
+def load_old_dtw(rev: str, workdir: str):
+    """The single-module DTW kernel of git revision ``rev``, importable next to today's:
+    its generated kernels import from it under the name ``finevla_dtw_old``."""
+    import importlib.util
+    import subprocess
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    src = subprocess.run(["git", "-C", root, "show", f"{rev}:{OLD_PATH}"], check=True,
+                         capture_output=True, text=True).stdout
+    src = src.replace("from finevla_pipeline.dedupe.dtw import", "from finevla_dtw_old import")
+    path = os.path.join(workdir, "finevla_dtw_old.py")
+    with open(path, "w") as f:
+        f.write(src)
+    spec = importlib.util.spec_from_file_location("finevla_dtw_old", path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["finevla_dtw_old"] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def thread_best(fns: dict, rounds: int) -> dict[str, float]:
+    """Best CPU time of the calling thread per function over interleaved rounds."""
+    best = {k: float("inf") for k in fns}
+    for _ in range(rounds):
+        for k, fn in fns.items():
+            t0 = time.thread_time()
+            fn()
+            best[k] = min(best[k], time.thread_time() - t0)
+    return best
+
+
+def ab(a, seqs: list[np.ndarray]) -> int:
+    """Old kernel (git ``a.ab``) vs this tree's, same process: see the module docstring."""
+    import tempfile
+
+    from finevla_pipeline.dedupe.dtw import FrameCost, distance_matrix, pair_distances
+
+    with tempfile.TemporaryDirectory(prefix="bench_dtw_ab_") as tmp:
+        old = load_old_dtw(a.ab, tmp)
+        n = len(seqs)
+        pa, pb = np.triu_indices(n, 1)
+        cells = int(sum(len(seqs[i]) * len(seqs[j]) for i, j in zip(pa, pb, strict=True)))
+        new_c, old_c = FrameCost.eef(), old.FrameCost.eef()
+
+        def variants(threads: int) -> dict:
+            return {
+                f"old kernel ({a.ab})": lambda: old.distance_matrix(seqs, old_c,
+                                                                     threads=threads),
+                "new kernel": lambda: distance_matrix(seqs, new_c, threads=threads),
+                "new, rotation=chord": lambda: pair_distances(seqs, pa, pb, new_c,
+                                                              threads=threads,
+                                                              rotation="chord"),
+                "new, rotation=legacy": lambda: pair_distances(seqs, pa, pb, new_c,
+                                                               threads=threads,
+                                                               rotation="legacy"),
+            }
+
+        M_old = old.distance_matrix(seqs, old_c, threads=1)
+        M_new = distance_matrix(seqs, new_c, threads=1)
+        for fn in variants(1).values():
+            fn()
+        one = thread_best(variants(1), a.repeat)
+        multi, _ = best_of_rounds(variants(a.threads), a.repeat)
+    base1, basem = one[f"old kernel ({a.ab})"], multi[f"old kernel ({a.ab})"]
+    print(f"A/B: N={n}, {cells / 1e6:.1f} Mcells, best of {a.repeat} interleaved rounds; "
+          f"load average {os.getloadavg()[0]:.2f} at the end")
+    print(f"{'kernel':28s} {'1 thread (CPU s)':>17s} {'vs old':>7s} "
+          f"{f'{a.threads} threads (wall s)':>19s} {'vs old':>7s}")
+    for k in one:
+        print(f"{k:28s} {one[k]:17.4f} {base1 / one[k]:6.3f}x {multi[k]:19.4f} "
+              f"{basem / multi[k]:6.3f}x")
+    off = np.abs(M_new - M_old)
+    print(f"new vs old normalised distances: max abs {off.max():.2e} (old dot form: ~1e-8 "
+          f"per frame on duplicates, the new form exactly 0)")
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump({"cells": cells, "one_thread_cpu_s": one, "threads": a.threads,
+                       "multi_wall_s": multi, "max_abs_new_vs_old": float(off.max()),
+                       "loadavg": os.getloadavg()[0]}, f, indent=2)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=150)
@@ -64,8 +159,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--no-tslearn", action="store_true")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--ab", nargs="?", const=OLD_REV, default=None, metavar="REV",
+                    help="A/B of the full quaternion cost against the kernel of git REV "
+                         f"(default {OLD_REV})")
     a = ap.parse_args(argv)
     os.environ["OMP_NUM_THREADS"] = str(a.threads)  # dtaidistance's OpenMP (read at first use)
+    if a.ab:
+        return ab(a, workload(a.n))
 
     from dtaidistance import dtw_ndim
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from fractions import Fraction
 from typing import Literal
 
 import numpy as np
@@ -32,6 +33,24 @@ ACOS_COEFFS = (
     0.0308918810, -0.0170881256, 0.0066700901, -0.0012624911,
 )
 _A0, _A1, _A2, _A3, _A4, _A5, _A6, _A7 = ACOS_COEFFS
+
+
+def _half_chord_coeffs() -> tuple[float, ...]:
+    """``Q(m) = P(1 − m/2)`` expanded in ``m`` (exact rationals, rounded once): the fast
+    path evaluates ``arccos(1 − m/2) = √(m/2)·Q(m)`` from ``m = 2r`` without forming
+    ``1 − m/2`` (one FMA less per vector; Q's coefficients are small, so Horner in m stays
+    within ~2e-16 of Horner of P in 1 − m/2 on m ∈ [0, 2])."""
+    q = [Fraction(0)] * len(ACOS_COEFFS)
+    for k, c in enumerate(ACOS_COEFFS):
+        for j in range(k + 1):
+            q[j] += Fraction(c) * math.comb(k, j) * Fraction(-1, 2) ** j
+    return tuple(float(v) for v in q)
+
+
+HALF_CHORD_COEFFS = _half_chord_coeffs()
+# the fast path's dot form falls back to the exact chord where m <= DOT_REL_TOL·(|x|^2 + |y|^2)
+# (the cancellation error there would exceed ~1.5e-9 rad; see ir._QuatOps)
+DOT_REL_TOL = 1e-12
 
 _CPU = llvm.get_host_cpu_features()
 HAS_AVX512F = bool(_CPU.get("avx512f", False))

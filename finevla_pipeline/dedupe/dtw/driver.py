@@ -14,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from finevla_pipeline.dedupe.dtw.cost import HAS_RSQRT14, LANES, T_QUAT_LIBM, FrameCost
+from finevla_pipeline.dedupe.dtw.cost import HAS_RSQRT14, LANES, T_QUAT, T_QUAT_LIBM, FrameCost
+from finevla_pipeline.dedupe.dtw.ir import ROTATIONS
 from finevla_pipeline.dedupe.dtw.templates import (
     _FAST_DEFS,
     _KERNEL_TEMPLATE,
@@ -43,41 +44,53 @@ def _package_hash() -> str:
     return h.hexdigest()[:16]
 
 
-def _kernel(cost: FrameCost):
-    """The compiled ``run_blocks`` for this cost layout (generated and imported once)."""
+def _kernel(cost: FrameCost, rotation: str = "dot"):
+    """The compiled ``run_blocks`` for this cost layout (generated and imported once).
+    ``rotation`` is the fast path's rotation-term form (``ir._QuatOps``; only the A/B of
+    ``benchmarks/bench_dtw.py`` asks for another)."""
+    if rotation not in ROTATIONS:
+        raise ValueError(f"DTW rotation form must be one of {ROTATIONS}, got {rotation!r}")
     kinds, starts, widths, weights = cost.terms
     terms = [(int(k), int(s), int(w), float(wt))
              for k, s, w, wt in zip(kinds, starts, widths, weights, strict=True)]
     # the fast path needs the vector-IR cost (no libm arccos there): else the exact body
     mode = "fast" if cost.sqrt == "fast" and T_QUAT_LIBM not in kinds else "ieee"
+    qst = [s for k, s, _w, _wt in terms if k == T_QUAT] if (mode, rotation) == ("fast", "dot") \
+        else []
     vw = cost.vector_lanes
-    key = (tuple(terms), mode, vw, cost.l2_sqrt)
+    key = (tuple(terms), mode, vw, cost.l2_sqrt, rotation)
     if key not in _KERNELS:
-        src = _KERNEL_TEMPLATE.format(terms=terms, vw=vw, policy=cost.l2_sqrt,
+        src = _KERNEL_TEMPLATE.format(terms=terms, vw=vw, policy=cost.l2_sqrt, qst=qst,
+                                      rotation=rotation,
                                       wide="wide_vectors_512" if vw == 8 else "wide_vectors_off",
                                       dtw_hash=_package_hash(), fast=mode == "fast",
                                       variant=f"lanes={vw} rsqrt14={HAS_RSQRT14} "
-                                              f"l2sqrt={cost.l2_sqrt}",
-                                      defs=_FAST_DEFS.format(tile=_tile(cost.dim))
+                                              f"l2sqrt={cost.l2_sqrt} rotation={rotation}",
+                                      defs=_FAST_DEFS.format(tile=_tile(cost.dim + len(qst)))
                                       if mode == "fast" else
                                       _ROW_EXACT.format(cost=_cost_block(terms))
                                       + _RUN_EXACT)
-        digest = hashlib.sha256((src + str(LANES)).encode()).hexdigest()[:16]
-        path = _cache_dir() / f"k_{digest}.py"
-        if not path.is_file() or path.read_text() != src:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_suffix(f".{os.getpid()}.tmp")
-            tmp.write_text(src)
-            os.replace(tmp, path)
-        name = f"finevla_dtw_kernel_{digest}"
-        spec = importlib.util.spec_from_file_location(name, path)
-        if spec is None or spec.loader is None:
-            raise ImportError(f"cannot load the generated DTW kernel {path}")
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules[name] = mod
-        spec.loader.exec_module(mod)
-        _KERNELS[key] = mod.run_blocks
+        _KERNELS[key] = _import_kernel(src)
     return _KERNELS[key]
+
+
+def _import_kernel(src: str):
+    """Write the generated source under the cache dir (atomically, once) and import it."""
+    digest = hashlib.sha256((src + str(LANES)).encode()).hexdigest()[:16]
+    path = _cache_dir() / f"k_{digest}.py"
+    if not path.is_file() or path.read_text() != src:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_text(src)
+        os.replace(tmp, path)
+    name = f"finevla_dtw_kernel_{digest}"
+    spec = importlib.util.spec_from_file_location(name, path)
+    if spec is None or spec.loader is None:
+        raise ImportError(f"cannot load the generated DTW kernel {path}")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+    return mod.run_blocks
 
 
 def _pack(seqs: Sequence[np.ndarray], cost: FrameCost, what: str) -> tuple[np.ndarray, ...]:
@@ -114,8 +127,9 @@ def _n_threads(threads: int | None) -> int:
 
 def pair_distances(seqs: Sequence[np.ndarray], pa: np.ndarray, pb: np.ndarray,
                    cost: FrameCost, *, threads: int | None = None,
-                   what: str = "seqs") -> tuple[np.ndarray, np.ndarray]:
-    """Raw DTW distance and path length of the pairs ``(seqs[pa[k]], seqs[pb[k]])``."""
+                   what: str = "seqs", rotation: str = "dot") -> tuple[np.ndarray, np.ndarray]:
+    """Raw DTW distance and path length of the pairs ``(seqs[pa[k]], seqs[pb[k]])``.
+    ``rotation`` (fast path only) is for the benchmark's A/B of rotation-term forms."""
     F, offs, lens = _pack(seqs, cost, what)
     pa = np.ascontiguousarray(pa, np.int64)
     pb = np.ascontiguousarray(pb, np.int64)
@@ -129,7 +143,7 @@ def pair_distances(seqs: Sequence[np.ndarray], pa: np.ndarray, pb: np.ndarray,
     spa, spb = pa[order], pb[order]
     nblocks = -(-npairs // LANES)
     nt = min(_n_threads(threads), nblocks)
-    run_blocks = _kernel(cost)
+    run_blocks = _kernel(cost, rotation)
     sD = np.zeros(npairs)
     sL = np.zeros(npairs)
     chunks = np.linspace(0, nblocks, min(nblocks, nt * 8) + 1).astype(np.int64)

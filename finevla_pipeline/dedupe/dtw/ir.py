@@ -11,14 +11,8 @@ from numba.core import cgutils, types
 from numba.extending import intrinsic
 
 from finevla_pipeline.dedupe.dtw.cost import (
-    _A0,
-    _A1,
-    _A2,
-    _A3,
-    _A4,
-    _A5,
-    _A6,
-    _A7,
+    ACOS_COEFFS,
+    HALF_CHORD_COEFFS,
     HAS_AVX512F,
     HAS_RSQRT14,
     LANES,
@@ -69,9 +63,10 @@ def _ieee_vsqrt(builder, x, vt):
     return builder.call(fn, [x])
 
 
-def _rsqrt_newton(builder, x, vt):
+def _rsqrt_newton(builder, x, vt, xs=None):
     """The shared start of the fast square roots: the ``vrsqrt14pd`` seed ``r`` of
-    ``max(x, tiny)``, ``s = x·r``, ``h = r/2`` and the Newton residual ``e = 0.5 − s·h``.
+    ``xs = max(x, tiny)`` (or of the caller's ``xs``, any positive value equal to ``x``
+    where ``x > 0``), ``s = x·r``, ``h = r/2`` and the Newton residual ``e = 0.5 − s·h``.
     Returns ``(fma, s, h, e)``."""
     n = vt.count
     fma = cgutils.get_or_insert_function(builder.module, ir.FunctionType(vt, [vt, vt, vt]),
@@ -83,13 +78,18 @@ def _rsqrt_newton(builder, x, vt):
     def splat(v):
         return ir.Constant(vt, [ir.Constant(ir.DoubleType(), v)] * n)
 
-    half, tiny = splat(0.5), splat(_TINY)
-    xs = builder.select(builder.fcmp_ordered(">", x, tiny), x, tiny)
+    half = splat(0.5)
+    xs = _floor_tiny(builder, x, vt) if xs is None else xs
     r = builder.call(rsq, [xs, splat(0.0), ir.Constant(ir.IntType(8), 0xFF)])
     sq = builder.fmul(x, r)  # x = 0 -> 0
     h = builder.fmul(half, r)
     e = builder.call(fma, [builder.fneg(sq), h, half])  # 0.5 - s*h
     return fma, sq, h, e
+
+
+def _floor_tiny(builder, x, vt):
+    tiny = ir.Constant(vt, [ir.Constant(ir.DoubleType(), _TINY)] * vt.count)
+    return builder.select(builder.fcmp_ordered(">", x, tiny), x, tiny)
 
 
 def _vsqrt_ir(builder, x, vt):
@@ -132,22 +132,30 @@ def _fsqrt_lanes(typingctx, arr, off):
     return types.none(arr, off), codegen
 
 
-def _vsqrt_lo_ir(builder, x, vt):
+def _vsqrt_lo_ir(builder, x, vt, xs=None):
     """Cheaper fast sqrt for the arccos radicand ``1 − a``: ``vrsqrt14pd`` seed and one
     Newton–Raphson step for ``√x`` only; relative error < 6e-9, i.e. < 1e-8 rad on the
     arccos (whose polynomial alone errs by up to 2.2e-8 rad)."""
     if not HAS_RSQRT14:
         return _ieee_vsqrt(builder, x, vt)
-    fma, sq, _h, e = _rsqrt_newton(builder, x, vt)
+    fma, sq, _h, e = _rsqrt_newton(builder, x, vt, xs)
     return builder.call(fma, [sq, e, sq])
 
 
+def norm_slot0(terms) -> int:
+    """Frame slot of the first quaternion norm ``‖q‖²`` (the gather stores one per T_QUAT
+    term right after the frame's dims, then one fallback threshold per T_QUAT term;
+    ``lanes._norms``)."""
+    return max(st + wd for _k, st, wd, _w in terms)
+
+
 def _emit_cost(builder, terms, dX, dY, dB, xi_v, yo_v, off_v, xcache=None, *, vw=_VW,
-               policy="auto"):
+               policy="auto", rotation="dot"):
     """Vector IR of the frame costs of one column's ``LANES`` lanes:
     ``B[off + ln] = Σ_terms term(X[xi + d·W + ln], Y[yo + d·W + ln])`` (fast path: FMAs,
     the arccos weight folded into the polynomial, ``_vsqrt_ir`` for L2 norms,
-    ``_vsqrt_lo_ir`` for the arccos radicand). Terms: T_L2, T_MEANABS, T_QUAT (no libm)."""
+    ``_vsqrt_lo_ir`` for the arccos radicand). Terms: T_L2, T_MEANABS, T_QUAT (no libm);
+    ``rotation`` picks the T_QUAT form (``_QuatOps``)."""
     vt = ir.VectorType(ir.DoubleType(), vw)
     mod = builder.module
     fma = cgutils.get_or_insert_function(mod, ir.FunctionType(vt, [vt, vt, vt]),
@@ -168,12 +176,13 @@ def _emit_cost(builder, terms, dX, dY, dB, xi_v, yo_v, off_v, xcache=None, *, vw
             return a if c is None else builder.fadd(c, a)
         return builder.fmul(a, b) if c is None else builder.call(fma, [a, b, c])
 
-    one = splat(1.0)
     if policy == "auto":
         policy = "ieee" if any(t[0] == T_QUAT for t in terms) else "alt"
+    norm_slot = norm_slot0(terms)
+    n_quats = sum(1 for t in terms if t[0] == T_QUAT)
     for k in range(0, LANES, vw):
         c = None
-        n_l2 = 0
+        n_l2 = n_quat = 0
         for kind, st, wd, wt in terms:
             if kind == T_L2:
                 acc = None
@@ -190,24 +199,112 @@ def _emit_cost(builder, terms, dX, dY, dB, xi_v, yo_v, off_v, xcache=None, *, vw
                     acc = e if acc is None else builder.fadd(acc, e)
                 c = add(c, acc, splat(wt / wd))
             elif kind == T_QUAT:
-                dm = dp = None  # ||y - x||^2 and ||y + x||^2: exactly 0 for q, -q
-                for d in range(st, st + 4):
-                    xa, ya = ld(dX, xi_v, d, k), ld(dY, yo_v, d, k)
-                    em, ep = builder.fsub(ya, xa), builder.fadd(ya, xa)
-                    dm = builder.fmul(em, em) if dm is None else builder.call(fma, [em, em, dm])
-                    dp = builder.fmul(ep, ep) if dp is None else builder.call(fma, [ep, ep, dp])
-                # m = 2r; a = 1 - r in one FMA; sqrt(r) = sqrt(m)·sqrt(1/2), the constant
-                # folded into the polynomial (r <= 1 + ulp for unit quaternions: no clamp)
-                m = builder.select(builder.fcmp_ordered("<", dm, dp), dm, dp)
-                a = builder.call(fma, [m, splat(-0.5), one])
-                w2 = 2.0 * wt * math.sqrt(0.5)
-                pv = splat(_A7 * w2)
-                for coef in (_A6, _A5, _A4, _A3, _A2, _A1, _A0):
-                    pv = builder.call(fma, [pv, a, splat(coef * w2)])
-                c = add(c, pv, _vsqrt_lo_ir(builder, m, vt))
+                qv = _QuatOps(builder, vt, fma, fabs, lambda d, k=k: ld(dX, xi_v, d, k),
+                              lambda d, k=k: ld(dY, yo_v, d, k))
+                c = add(c, *qv.term(st, wt, rotation, norm_slot + n_quat,
+                                    norm_slot + n_quats + n_quat))
+                n_quat += 1
             else:
                 raise ValueError(f"fast DTW cost: unsupported term kind {kind}")
         builder.store(c, _lane_ptr(builder, dB, off_v, k, vt), align=8)
+
+
+ROTATIONS = ("dot", "chord", "legacy")
+
+
+class _QuatOps:
+    """IR of the rotation term ``w·2·arccos(1 − r)``, ``m = 2r``, of one vector of lanes.
+
+    ``rotation`` (the A/B of issue 14; the kernels use ``"dot"``):
+
+    - ``"dot"``: ``m = ‖x‖² + ‖y‖² − 2|x·y|`` with the norms precomputed once per frame by
+      the gather (``lanes._norms``, bit-equal to this dot product of a quaternion with
+      itself): 4 FMAs for the dot instead of 16 for two chords. Algebraically the chord form
+      ``min(‖y − x‖², ‖y + x‖²)``, unit or not; identical or negated quaternions give
+      ``m = 2n − 2n = 0`` exactly. The subtraction cancels: ``m`` is off by up to ~9 ulp of
+      ``s = ‖x‖² + ‖y‖²``, which moves the angle by ``w·9u·s/√m``; so where any lane has
+      ``m <= DOT_REL_TOL·s`` (rotations under ~2.8e-6 rad, and every duplicate) the vector
+      takes a rarely-taken branch to the exact chord (angle error then < 1.5e-9 rad above
+      the threshold, none below). The test compares against a per-row register
+      (``lanes._norms``: the bound with the lane's largest ‖y‖², never below
+      ``DOT_REL_TOL·s``); the angle is ``√m·Q(m)`` (``cost.HALF_CHORD_COEFFS``), and only
+      the fallback floors the rsqrt seed's argument (above the threshold ``m > 0``).
+    - ``"chord"``: ``min(‖y − x‖², ‖y + x‖²)`` for every cell (the first issue-14 form).
+    - ``"legacy"``: the pre-issue-14 ``2 − 2·min(|x·y|, 1)``, not exactly 0 for identical
+      quaternions: only a speed baseline for ``benchmarks/bench_dtw.py --ab``.
+    """
+
+    def __init__(self, builder, vt, fma, fabs, ldx, ldy):
+        self.b, self.vt, self.fma, self.fabs, self.ldx, self.ldy = builder, vt, fma, fabs, ldx, ldy
+
+    def splat(self, v):
+        return ir.Constant(self.vt, [ir.Constant(ir.DoubleType(), float(v))] * self.vt.count)
+
+    def dot(self, st):
+        q = None
+        for d in range(st, st + 4):
+            xa, ya = self.ldx(d), self.ldy(d)
+            q = self.b.fmul(xa, ya) if q is None else self.b.call(self.fma, [xa, ya, q])
+        return q
+
+    def chord(self, st):
+        """``min(‖y − x‖², ‖y + x‖²)``: sums of squares, exactly 0 for ``y = ±x``."""
+        b, dm, dp = self.b, None, None
+        for d in range(st, st + 4):
+            xa, ya = self.ldx(d), self.ldy(d)
+            em, ep = b.fsub(ya, xa), b.fadd(ya, xa)
+            dm = b.fmul(em, em) if dm is None else b.call(self.fma, [em, em, dm])
+            dp = b.fmul(ep, ep) if dp is None else b.call(self.fma, [ep, ep, dp])
+        return b.select(b.fcmp_ordered("<", dm, dp), dm, dp)
+
+    def term(self, st, wt, rotation, slot, tslot):
+        """``(P, √·)`` whose product is the term (the caller adds it to the cost)."""
+        b = self.b
+        if rotation == "legacy":  # the pre-issue-14 instruction sequence, unchanged
+            one = self.splat(1.0)
+            a = b.call(self.fabs, [self.dot(st)])
+            a = b.select(b.fcmp_ordered("<", a, one), a, one)
+            return self.poly(a, ACOS_COEFFS, 2.0 * wt), _vsqrt_lo_ir(b, b.fsub(one, a), self.vt)
+        if rotation == "chord":
+            return self.angle(self.chord(st), wt)
+        m, seed = self.dot_m(st, slot, tslot)
+        return (self.poly(m, HALF_CHORD_COEFFS, wt * math.sqrt(2.0)),
+                _vsqrt_lo_ir(b, m, self.vt, seed))
+
+    def dot_m(self, st, slot, tslot):
+        """``m`` of the ``"dot"`` form (the exact chord where it is small) and the rsqrt
+        seed's argument."""
+        b = self.b
+        s = b.fadd(self.ldx(slot), self.ldy(slot))
+        m = b.call(self.fma, [self.splat(-2.0), b.call(self.fabs, [self.dot(st)]), s])
+        small = b.fcmp_ordered("<=", m, self.ldx(tslot))
+        mask = b.bitcast(small, ir.IntType(self.vt.count))
+        pre = b.block
+        with b.if_then(b.icmp_unsigned("!=", mask, ir.Constant(mask.type, 0)), likely=False):
+            exact = self.chord(st)
+            exact_seed = _floor_tiny(b, exact, self.vt)
+            then = b.block
+        phi, phi_seed = b.phi(self.vt), b.phi(self.vt)
+        for v, blk in ((m, pre), (exact, then)):
+            phi.add_incoming(v, blk)
+        for v, blk in ((m, pre), (exact_seed, then)):
+            phi_seed.add_incoming(v, blk)
+        return phi, phi_seed
+
+    def poly(self, a, coeffs, w):
+        """Horner of ``w·Σ coeffs[k]·a^k`` (the weight folded into the coefficients)."""
+        pv = self.splat(coeffs[-1] * w)
+        for coef in coeffs[-2::-1]:
+            pv = self.b.call(self.fma, [pv, a, self.splat(coef * w)])
+        return pv
+
+    def angle(self, m, wt):
+        """``(P, √m)`` with ``w·2·arccos(1 − m/2) = P·√m``: ``1 − m/2`` in one FMA, the
+        weight and ``√(1/2)`` folded into the polynomial's coefficients (no clamp: ``m <= 2``
+        up to rounding for unit quaternions); the caller adds the product."""
+        b = self.b
+        a = b.call(self.fma, [m, self.splat(-0.5), self.splat(1.0)])
+        return self.poly(a, ACOS_COEFFS, 2.0 * wt * math.sqrt(0.5)), _vsqrt_lo_ir(b, m, self.vt)
 
 
 def _l2_sqrt(builder, x, vt, chunk, nth, policy):
@@ -230,7 +327,7 @@ def _u64(builder, v):
 
 
 def make_cost_vec(terms: tuple[tuple[int, int, int, float], ...], vw: int = _VW,
-                  policy: str = "auto"):
+                  policy: str = "auto", rotation: str = "dot"):
     """An intrinsic ``cost_vec(X, Y, B, xi, yo, off)``: ``_emit_cost`` for one column."""
 
     @intrinsic
@@ -240,7 +337,7 @@ def make_cost_vec(terms: tuple[tuple[int, int, int, float], ...], vw: int = _VW,
                                                                 value=args[k]).data
                           for k in range(3))
             _emit_cost(builder, terms, dX, dY, dB, *(_u64(builder, a) for a in args[3:6]),
-                       vw=vw, policy=policy)
+                       vw=vw, policy=policy, rotation=rotation)
             return context.get_dummy_value()
 
         return types.none(X, Y, B, xi, yo, off), codegen
@@ -249,7 +346,7 @@ def make_cost_vec(terms: tuple[tuple[int, int, int, float], ...], vw: int = _VW,
 
 
 def make_row_ir(terms: tuple[tuple[int, int, int, float], ...], vw: int = _VW,
-                policy: str = "auto"):
+                policy: str = "auto", rotation: str = "dot"):
     """An intrinsic ``row_ir(X, Y, B, xi, m, dim, pd, pl, cd, cl, cc, cn)``: one row of the
     recursion (costs in field ``cc``) fused with the cost row of the next row (into ``cn``,
     ``_emit_cost``), written as an IR loop over the columns whose left neighbour ``D(i, j−1)``,
@@ -290,11 +387,14 @@ def make_row_ir(terms: tuple[tuple[int, int, int, float], ...], vw: int = _VW,
                 builder.store(vL, sL)
                 left.append((sD, sL, pD, pL))
             xcache = {}
-            for kind, st, wd, _wt in terms:  # x_{i+1} is the same for every column
-                for d in range(st, st + wd):
-                    for k in range(0, LANES, vw):
-                        xcache[d, k] = builder.load(
-                            _lane_ptr(builder, dX, xi_v, d * LANES + k, vt), align=8)
+            dims = [d for _kind, st, wd, _wt in terms for d in range(st, st + wd)]
+            n_quat = sum(1 for t in terms if t[0] == T_QUAT)
+            dims += ([norm_slot0(terms) + q for q in range(2 * n_quat)] if rotation == "dot"
+                     else [])
+            for d in dims:  # x_{i+1} (and its quaternion norms) is the same for every column
+                for k in range(0, LANES, vw):
+                    xcache[d, k] = builder.load(
+                        _lane_ptr(builder, dX, xi_v, d * LANES + k, vt), align=8)
             with cgutils.for_range(builder, builder.sub(j1_v, j0_v)) as loop:
                 jc = builder.add(loop.index, j0_v)
                 a = builder.mul(jc, ur)
@@ -303,7 +403,7 @@ def make_row_ir(terms: tuple[tuple[int, int, int, float], ...], vw: int = _VW,
                 # next row's cost of column j-1 first: independent work for the core to
                 # overlap with this column's compare/select/add chain
                 _emit_cost(builder, terms, dX, dY, dB, xi_v, yo, builder.add(a, cn_v), xcache,
-                           vw=vw, policy=policy)
+                           vw=vw, policy=policy, rotation=rotation)
                 for k in range(nk):
                     o = k * vw
                     sD, sL = left[k][:2]

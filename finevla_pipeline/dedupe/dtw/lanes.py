@@ -1,13 +1,25 @@
-"""numba helpers shared by the generated kernels: the polynomial arccos, aligned buffers,
-the block gather, and the flat work-buffer layout constants."""
+"""numba helpers shared by the generated kernels: the polynomial arccos, aligned work
+buffers, the block gather (with the fast path's per-frame quaternion norms), the store of
+finished pairs, and the flat work-buffer layout constants."""
 
 from __future__ import annotations
 
 import numba as nb
 import numpy as np
 
-from finevla_pipeline.dedupe.dtw.cost import _A0, _A1, _A2, _A3, _A4, _A5, _A6, _A7, LANES
-from finevla_pipeline.dedupe.dtw.sqrt import _sqrt
+from finevla_pipeline.dedupe.dtw.cost import (
+    _A0,
+    _A1,
+    _A2,
+    _A3,
+    _A4,
+    _A5,
+    _A6,
+    _A7,
+    DOT_REL_TOL,
+    LANES,
+)
+from finevla_pipeline.dedupe.dtw.sqrt import _fma, _sqrt
 
 
 @nb.njit(cache=True, nogil=True, inline="always")
@@ -38,7 +50,9 @@ def acos_half_chord(r: float) -> float:
 
 # All hot-loop indices are uint64: numba wraps negative signed indices with a select, which
 # LLVM's loop vectorizer reports as an "unsafe indirect dependence" and refuses to vectorize.
-# Work buffers are flat: ``X[(t*D + d)*W + lane]`` and one record of ``_NF`` lane-vectors per
+# Work buffers are flat: ``X[(t*S + d)*W + lane]`` (frame stride S: the frame's D dims, then
+# on the fast path's dot form per quaternion term a ‖q‖² slot and, in X only, per quaternion
+# term the row's fallback threshold: ``_norms``) and one record of ``_NF`` lane-vectors per
 # column ``j`` in ``B``: D/L of the even row, D/L of the odd row, the costs of the even row and
 # of the odd row.
 _U0 = np.uint64(0)
@@ -60,35 +74,119 @@ def _zeros64(n):
 
 
 @nb.njit(cache=True, nogil=True)
-def _gather(F, offs, lens, idx, buf, dim):
-    """buf[(t*dim + d)*W + lane] = frame t of sequence idx[lane] (zero past its end)."""
-    buf[:] = 0.0
-    for ln in range(LANES):
-        s = idx[ln]
-        o = offs[s]
-        for t in range(lens[s]):
-            for d in range(dim):
-                buf[(t * dim + d) * LANES + ln] = F[o + t, d]
+def _gather(F, offs, lens, idx, buf, stride, rows):
+    """buf[(t*stride + d)*W + lane] = frame t of sequence idx[lane] for t < rows (zero past
+    its end), d < F's dims. Frame-major: each frame's lanes are written while in L1."""
+    dim = F.shape[1]
+    for t in range(rows):
+        o = t * stride * LANES
+        for ln in range(LANES):
+            s = idx[ln]
+            if t < lens[s]:
+                f = offs[s] + t
+                for d in range(dim):
+                    buf[o + d * LANES + ln] = F[f, d]
+            else:
+                for d in range(dim):
+                    buf[o + d * LANES + ln] = 0.0
 
 
 @nb.njit(cache=True, nogil=True)
-def _load_block(F, offs, lens, pa, pb, blk, ia, ib, na, nbv, X, Y, dim):
-    """Lanes of block ``blk``: pair indices into ``ia``/``ib``, lengths into ``na``/``nbv``,
-    frames gathered into ``X``/``Y``; returns the block's (rows, cols). A short last block
+def _norms(buf, rows, stride, dim, qst, nlen, top, is_x):
+    """The fast path's dot-form slots (``ir._QuatOps``) of the first ``rows`` frames.
+
+    Slot ``dim + q`` (right after the frame's dims) gets ``‖q‖²`` of the quaternion at dims ``qst[q]..+3``,
+    summed like the kernel's dot product (one multiply, then FMAs in dim order), so it
+    equals the kernel's ``q·q`` bit for bit; padding frames (``t >= nlen[lane]``) get 1, or
+    their zero quaternions would send their cells down the kernel's slow near-zero branch
+    (their values are never read). Y (``is_x`` false) records each lane's largest norm in
+    ``top``; X then gets, in slot ``dim + len(qst) + q``, the row's fallback threshold
+    ``DOT_REL_TOL·(‖x‖² + top)``, never below ``DOT_REL_TOL·(‖x‖² + ‖y‖²)`` for any
+    column, so the kernel's test is one compare against a register."""
+    nq = qst.shape[0]
+    if not is_x:
+        top[:, :] = 1.0  # the padding frames' norm
+    for t in range(rows):
+        o = t * stride * LANES
+        for q in range(nq):
+            b = np.uint64(o + qst[q] * LANES)  # unsigned: no wraparound selects, vectorizes
+            on = np.uint64(o + (dim + q) * LANES)
+            th = on + _UW * np.uint64(nq)
+            for ln in range(_UW):
+                x0 = buf[b + ln]
+                x1 = buf[b + _UW + ln]
+                x2 = buf[b + 2 * _UW + ln]
+                x3 = buf[b + 3 * _UW + ln]
+                nrm = _fma(x3, x3, _fma(x2, x2, _fma(x1, x1, x0 * x0)))
+                nrm = nrm if t < nlen[ln] else 1.0
+                buf[on + ln] = nrm
+                if is_x:
+                    buf[th + ln] = DOT_REL_TOL * (nrm + top[q, ln])
+                else:
+                    top[q, ln] = max(top[q, ln], nrm)
+
+
+@nb.njit(cache=True, nogil=True)
+def _work_buffers(lens, sx, sy):
+    """The per-thread work buffers of both kernels: frames ``X`` (one zero row past the
+    longest sequence: row n's cost), ``Y``, the column records ``B``, the tile edge ``E``
+    (per row: D and L of the column left of the tile) and the lane index vectors."""
+    maxlen = 1
+    for s in range(lens.shape[0]):
+        maxlen = max(maxlen, lens[s])
+    X = _zeros64((maxlen + 1) * sx * LANES)
+    Y = _zeros64(maxlen * sy * LANES)
+    B = _zeros64((maxlen + 1) * _NF * LANES)
+    E = _zeros64(maxlen * 2 * LANES)
+    return X, Y, B, E, np.empty((4, LANES), np.int64)
+
+
+@nb.njit(cache=True, nogil=True)
+def _load_block(F, offs, lens, pa, pb, blk, idx, X, Y, sx, sy, qst):
+    """Lanes of block ``blk``: pair indices into ``idx[0]``/``idx[1]``, lengths into
+    ``idx[2]``/``idx[3]``, frames gathered into ``X``/``Y`` (with the dot form's slots,
+    ``_norms``, when ``qst`` names quaternion starts); returns the block's (rows, cols). A short last block
     repeats its last pair."""
     npairs = pa.shape[0]
     n = 0
     m = 0
     for ln in range(LANES):
         p = min(blk * LANES + ln, npairs - 1)
-        ia[ln] = pa[p]
-        ib[ln] = pb[p]
-        na[ln] = lens[pa[p]]
-        nbv[ln] = lens[pb[p]]
-        n = max(n, na[ln])
-        m = max(m, nbv[ln])
-    _gather(F, offs, lens, ia, X, dim)
-    _gather(F, offs, lens, ib, Y, dim)
+        idx[0, ln] = pa[p]
+        idx[1, ln] = pb[p]
+        idx[2, ln] = lens[pa[p]]
+        idx[3, ln] = lens[pb[p]]
+        n = max(n, idx[2, ln])
+        m = max(m, idx[3, ln])
+    _gather(F, offs, lens, idx[0], X, sx, n + 1)
+    _gather(F, offs, lens, idx[1], Y, sy, m)
+    if qst.shape[0]:
+        top = np.empty((qst.shape[0], LANES))
+        dim = F.shape[1]
+        _norms(Y, m, sy, dim, qst, idx[3], top, False)
+        _norms(X, n + 1, sx, dim, qst, idx[2], top, True)
     return n, m
 
 
+@nb.njit(cache=True, nogil=True)
+def _store_finished(B, i, j0, j1, idx, blk, fd, fl, outD, outL):
+    """After row ``i`` of the columns ``j0..j1−1``: the lanes whose pair ends in that row
+    and in those columns store their distance and path length."""
+    npairs = outD.shape[0]
+    for ln in range(LANES):
+        if i == idx[2, ln] - 1 and j0 < idx[3, ln] <= j1:
+            p = blk * LANES + ln
+            if p < npairs:
+                r = np.uint64(idx[3, ln]) * _UR
+                outD[p] = B[r + fd + np.uint64(ln)]
+                outL[p] = B[r + fl + np.uint64(ln)]
+
+
+@nb.njit(cache=True, nogil=True)
+def _init_top(B, j0, j1):
+    """Row −1 of the records ``j0..j1`` (record j holds column j − 1): ``D(−1, −1) = 0``,
+    ``D(−1, j) = inf``, path length 0, in the even-row fields."""
+    for j in range(j0, j1 + 1):
+        for ln in range(LANES):
+            B[j * _NF * LANES + ln] = np.inf if j > 0 else 0.0
+            B[j * _NF * LANES + LANES + ln] = 0.0

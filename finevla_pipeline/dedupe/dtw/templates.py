@@ -29,11 +29,12 @@ from finevla_pipeline.dedupe.dtw.ir import make_cost_vec, make_row_ir
 from finevla_pipeline.dedupe.dtw.ir import {wide} as _wide_vectors
 from finevla_pipeline.dedupe.dtw.lanes import (
     _FC0, _FC1, _FD0, _FD1, _FL0, _FL1, _NF, _U0, _U1, _UR, _UW,
-    _load_block, _zeros64, acos_half_chord)
+    _init_top, _load_block, _store_finished, _work_buffers, acos_half_chord)
 from finevla_pipeline.dedupe.dtw.sqrt import _sqrt
 
-_cost_vec = make_cost_vec({terms!r}, {vw!r}, {policy!r}) if {fast!r} else None
-_row_ir = make_row_ir({terms!r}, {vw!r}, {policy!r}) if {fast!r} else None
+_QST = np.array({qst!r}, dtype=np.int64)  # quaternion starts: the gather stores |q|^2
+_cost_vec = make_cost_vec({terms!r}, {vw!r}, {policy!r}, {rotation!r}) if {fast!r} else None
+_row_ir = make_row_ir({terms!r}, {vw!r}, {policy!r}, {rotation!r}) if {fast!r} else None
 
 
 {defs}"""
@@ -83,44 +84,22 @@ def _cost_body_exact(terms: list[tuple[int, int, int, float]]) -> str:
 _RUN_EXACT = """\
 @nb.njit(cache=True, nogil=True)
 def run_blocks(F, offs, lens, pa, pb, b0, b1, outD, outL):
-    maxlen = 1
-    for s in range(lens.shape[0]):
-        maxlen = max(maxlen, lens[s])
-    dim = F.shape[1]
-    udim = np.uint64(dim)
-    X = _zeros64((maxlen + 1) * dim * LANES)  # one zero row past the end: row n's cost
-    Y = _zeros64(maxlen * dim * LANES)
-    B = _zeros64((maxlen + 1) * _NF * LANES)
-    ia = np.empty(LANES, np.int64)
-    ib = np.empty(LANES, np.int64)
-    na = np.empty(LANES, np.int64)
-    nbv = np.empty(LANES, np.int64)
-    npairs = pa.shape[0]
+    stride = F.shape[1]
+    ustride = np.uint64(stride)
+    X, Y, B, E, idx = _work_buffers(lens, stride, stride)
     for blk in range(b0, b1):
-        n, m = _load_block(F, offs, lens, pa, pb, blk, ia, ib, na, nbv, X, Y, dim)
-        for j in range(m + 1):  # row -1: D(-1,-1) = 0, D(-1, j) = inf
-            for ln in range(LANES):
-                B[j * _NF * LANES + ln] = np.inf
-                B[j * _NF * LANES + LANES + ln] = 0.0
-        for ln in range(LANES):
-            B[ln] = 0.0
+        n, m = _load_block(F, offs, lens, pa, pb, blk, idx, X, Y, stride, stride, _QST)
+        _init_top(B, 0, m)
         um = np.uint64(m)
-        cost_row(X, Y, B, _U0, um, udim, _FC0)
+        cost_row(X, Y, B, _U0, um, ustride, _FC0)
         for i in range(n):
-            xn = np.uint64(i + 1) * udim * _UW
+            xn = np.uint64(i + 1) * ustride * _UW
             if i % 2 == 0:
-                row(X, Y, B, xn, um, udim, _FD0, _FL0, _FD1, _FL1, _FC0, _FC1)
-                fd, fl = _FD1, _FL1
+                row(X, Y, B, xn, um, ustride, _FD0, _FL0, _FD1, _FL1, _FC0, _FC1)
+                _store_finished(B, i, 0, m, idx, blk, _FD1, _FL1, outD, outL)
             else:
-                row(X, Y, B, xn, um, udim, _FD1, _FL1, _FD0, _FL0, _FC1, _FC0)
-                fd, fl = _FD0, _FL0
-            for ln in range(LANES):
-                if i == na[ln] - 1:
-                    p = blk * LANES + ln
-                    if p < npairs:
-                        r = np.uint64(nbv[ln]) * _UR
-                        outD[p] = B[r + fd + np.uint64(ln)]
-                        outL[p] = B[r + fl + np.uint64(ln)]
+                row(X, Y, B, xn, um, ustride, _FD1, _FL1, _FD0, _FL0, _FC1, _FC0)
+                _store_finished(B, i, 0, m, idx, blk, _FD0, _FL0, outD, outL)
 """
 
 _ROW_EXACT = """\
@@ -188,52 +167,35 @@ def row(X, Y, B, E, xi, eo, j0, j1, dim, pd, pl, cd, cl, cc, cn):
 def run_blocks(F, offs, lens, pa, pb, b0, b1, outD, outL):
     # column tiles of TILE columns, every row per tile: the tile's B records and Y frames
     # stay in L1 (a full row of both is ~350 KB for 16 lanes x 8 dims: L2-bandwidth bound)
-    maxlen = 1
-    for s in range(lens.shape[0]):
-        maxlen = max(maxlen, lens[s])
-    dim = F.shape[1]
-    udim = np.uint64(dim)
-    X = _zeros64((maxlen + 1) * dim * LANES)  # one zero row past the end: row n's cost
-    Y = _zeros64(maxlen * dim * LANES)
-    B = _zeros64((maxlen + 1) * _NF * LANES)
-    E = _zeros64(maxlen * 2 * LANES)  # per row: D and L of the column left of the tile
-    ia = np.empty(LANES, np.int64)
-    ib = np.empty(LANES, np.int64)
-    na = np.empty(LANES, np.int64)
-    nbv = np.empty(LANES, np.int64)
-    npairs = pa.shape[0]
+    sy = F.shape[1] + _QST.shape[0]  # frame dims, then |q|^2 per quaternion
+    sx = sy + _QST.shape[0]  # and in X the row's fallback threshold per quaternion
+    usx = np.uint64(sx)
+    ustride = np.uint64(sy)  # the frame stride the cost IR sees is Y's
+    X, Y, B, E, idx = _work_buffers(lens, sx, sy)
     tile = {tile}
     for blk in range(b0, b1):
-        n, m = _load_block(F, offs, lens, pa, pb, blk, ia, ib, na, nbv, X, Y, dim)
+        n, m = _load_block(F, offs, lens, pa, pb, blk, idx, X, Y, sx, sy, _QST)
         for i in range(n):  # column -1: D = inf, L = 0
             for ln in range(LANES):
                 E[2 * i * LANES + ln] = np.inf
                 E[(2 * i + 1) * LANES + ln] = 0.0
         for j0 in range(0, m, tile):
             j1 = min(m, j0 + tile)
-            for j in range(j0, j1 + 1):  # row -1: D(-1, j) = inf, D(-1, -1) = 0
-                for ln in range(LANES):
-                    B[j * _NF * LANES + ln] = np.inf if j > 0 else 0.0
-                    B[j * _NF * LANES + LANES + ln] = 0.0
+            _init_top(B, j0, j1)
             uj0 = np.uint64(j0)
             uj1 = np.uint64(j1)
-            cost_tile(X, Y, B, uj0, uj1, udim, _FC0)
+            cost_tile(X, Y, B, uj0, uj1, ustride, _FC0)
             for i in range(n):
-                xn = np.uint64(i + 1) * udim * _UW
+                xn = np.uint64(i + 1) * usx * _UW
                 eo = np.uint64(2 * i * LANES)
                 if i % 2 == 0:
-                    row(X, Y, B, E, xn, eo, uj0, uj1, udim, _FD0, _FL0, _FD1, _FL1, _FC0, _FC1)
-                    fd, fl = _FD1, _FL1
+                    row(X, Y, B, E, xn, eo, uj0, uj1, ustride, _FD0, _FL0, _FD1, _FL1, _FC0,
+                        _FC1)
+                    _store_finished(B, i, j0, j1, idx, blk, _FD1, _FL1, outD, outL)
                 else:
-                    row(X, Y, B, E, xn, eo, uj0, uj1, udim, _FD1, _FL1, _FD0, _FL0, _FC1, _FC0)
-                    fd, fl = _FD0, _FL0
-                for ln in range(LANES):
-                    if i == na[ln] - 1 and j0 < nbv[ln] <= j1:
-                        p = blk * LANES + ln
-                        if p < npairs:
-                            r = np.uint64(nbv[ln]) * _UR
-                            outD[p] = B[r + fd + np.uint64(ln)]
-                            outL[p] = B[r + fl + np.uint64(ln)]
+                    row(X, Y, B, E, xn, eo, uj0, uj1, ustride, _FD1, _FL1, _FD0, _FL0, _FC1,
+                        _FC0)
+                    _store_finished(B, i, j0, j1, idx, blk, _FD0, _FL0, outD, outL)
 """
 
 
