@@ -12,7 +12,9 @@ and optionally a generated sim data root's DTW matrices against its ground truth
         [--config FINEVLA_YAML [--source sim --source sim_bimanual]]
 
 Prints the adjusted Rand index (mean and minimum over seeds) and k per rule, and for the
-sim the variant x retry combinations with >= 3 members that got no representative. Not a
+sim the representatives, the members whose signal facts agree with their nearest
+representative's (``gate_ok``: the propagation gate's first check) and the variant x retry
+combinations with >= 3 members that got no representative. Not a
 timed test: it reports what each rule recovers on the same matrices.
 """
 
@@ -60,14 +62,23 @@ def planted_rows(seeds: int, first: int) -> list[dict]:
     return rows
 
 
-def _reps(tm, cl, y: list[str]) -> tuple[int, list[str]]:
-    """Representatives, and the variant x retry combinations with >= 3 members and none."""
+def _reps(tm, cl, y: list[str], facts, diverse: bool) -> tuple[int, list[str], int, int]:
+    """Representatives, the variant x retry combinations with >= 3 members and none, and
+    (members, members whose signal facts agree with their nearest representative's: the
+    propagation gate's first check, so an upper bound of what propagation can label)."""
+    from finevla_pipeline.review.label_facts import disagreements
+    full = [fact_key(facts(e), FACTOR_NAMES, True) for e in tm.episode_ids] if diverse else None
     df = member_table(tm.task, tm.task_id, list(tm.episode_ids), tm.distances, cl,
-                      np.ones(len(y)))
+                      np.ones(len(y)), rep_keys=full)
     pos = {e: i for i, e in enumerate(tm.episode_ids)}
     reps = df.filter(df["is_representative"])["episode_id"]
     covered = {y[pos[e]] for e in reps}
-    return len(reps), sorted(c for c in set(y) if y.count(c) >= 3 and c not in covered)
+    members = df.filter(~df["is_representative"])
+    agree = sum(not isinstance(facts(m), str) and not isinstance(facts(r), str)
+                and not disagreements(facts(m), facts(r))
+                for m, r in zip(members["episode_id"], members["nearest_rep_id"], strict=True))
+    return (len(reps), sorted(c for c in set(y) if y.count(c) >= 3 and c not in covered),
+            members.height, agree)
 
 
 def sim_rows(cfg, source: str) -> list[dict]:
@@ -86,10 +97,11 @@ def sim_rows(cfg, source: str) -> list[dict]:
                 "zone": [fact_key(facts(e), FACTOR_NAMES, True) for e in tm.episode_ids]}
         for name, (spec, kk) in SIM_RULES.items():
             cl = cluster_matrix(tm.distances, spec, keys[kk] if kk else None)
-            n_reps, missing = _reps(tm, cl, y)
+            n_reps, missing, n_mem, agree = _reps(tm, cl, y, facts, kk is not None)
             rows.append({"set": f"{source} {tm.task_id}", "rule": name, "k": cl.k,
                          "true_k": len(set(y)), "ari": adjusted_rand_score(y, cl.labels),
-                         "reps": n_reps, "uncovered": ", ".join(missing) or "-"})
+                         "reps": n_reps, "members": n_mem, "gate_ok": agree,
+                         "uncovered": ", ".join(missing) or "-"})
     return rows
 
 
@@ -114,7 +126,8 @@ def main() -> None:
     agg = [pl.col("ari").mean().round(3).alias("ari_mean"), pl.col("ari").min().round(3)
            .alias("ari_min"), pl.col("k").min().alias("k_min"), pl.col("k").max().alias("k_max")]
     if "true_k" in df.columns:
-        agg += [pl.col("true_k").max(), pl.col("reps").sum(), pl.col("uncovered").first()]
+        agg += [pl.col("true_k").max(), pl.col("reps").sum(), pl.col("members").sum(),
+                pl.col("gate_ok").sum(), pl.col("uncovered").first()]
     out = df.group_by("set", "rule", maintain_order=True).agg(agg)
     with pl.Config(tbl_rows=200, tbl_width_chars=200, fmt_str_lengths=60):
         print(out)

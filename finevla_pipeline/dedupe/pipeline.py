@@ -156,11 +156,13 @@ def cluster_tasks(matrices: list[TaskMatrix], episodes_df: pl.DataFrame,
         rows = [by_id.get(e, {}) for e in tm.episode_ids]
         keys = ([fact_key(facts_of(e), factors) for e in tm.episode_ids]
                 if facts_of is not None and cspec.split_facts else None)
+        full = ([fact_key(facts_of(e), FACTOR_NAMES, zone_any_arm=True)
+                 for e in tm.episode_ids] if facts_of is not None else None)
         cl = cluster_matrix(tm.distances, cspec, keys)
         k_dtw = cluster_matrix(tm.distances, cspec).k if keys is not None else cl.k
         k_paper = cluster_matrix(tm.distances, ClusterSpec(cut="paper")).k
         df = member_table(tm.task, tm.task_id, list(tm.episode_ids), tm.distances, cl,
-                          quality_scores(rows), large_from, keys)
+                          quality_scores(rows), large_from, keys, full)
         frames.append(df)
         sizes = np.bincount(cl.labels).tolist()
         summary.append({"task_id": tm.task_id, "task": tm.task, "n": len(tm.episode_ids),

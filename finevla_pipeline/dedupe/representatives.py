@@ -1,5 +1,8 @@
 """Representatives per cluster (SPEC §4) and the member table of one task.
 
+Representatives prefer distinct full signal facts within the rank order when given them
+(``rep_keys``; :func:`diverse_first`).
+
 Quality in [0, 1] = mean of video integrity (1 for an intact video, scaled by
 ``1 − black_fraction``; 0 for a failed check) and action smoothness
 ``1 / (1 + jerk / median_jerk_of_task)`` (mean squared jerk, normalised per task; a missing
@@ -61,10 +64,32 @@ def episode_index_of(eid: str) -> int:
     return int(tail) if tail.isdigit() else -1
 
 
+def diverse_first(order: np.ndarray, n: int, keys: list | None) -> np.ndarray:
+    """``order`` with the representatives first: the best-ranked member of each distinct
+    ``keys`` value in rank order until there are ``n``, topped up by rank; the rest keep
+    their order. Without keys: ``order`` unchanged (the first ``n`` by rank)."""
+    if keys is None:
+        return order
+    picked: list[int] = []
+    seen: set = set()
+    for m in order.tolist():
+        if len(picked) < n and keys[m] not in seen:
+            picked.append(m)
+            seen.add(keys[m])
+    picked += [m for m in order.tolist() if m not in picked][:n - len(picked)]
+    picked_set = set(picked)
+    chosen = [m for m in order.tolist() if m in picked_set]
+    return np.asarray(chosen + [m for m in order.tolist() if m not in picked_set], np.int64)
+
+
 def member_table(task: str, task_id: str, episode_ids: list[str], M: np.ndarray,
                  clustering: Clustering, quality: np.ndarray, large_from: int = 10,
-                 fact_keys: list[str | None] | None = None) -> pl.DataFrame:
-    """One row per member of the task's clusters (see MEMBER_SCHEMA)."""
+                 fact_keys: list[str | None] | None = None,
+                 rep_keys: list | None = None) -> pl.DataFrame:
+    """One row per member of the task's clusters (see MEMBER_SCHEMA). With ``rep_keys``
+    (one per member: the full signal facts, carry side included), a cluster's
+    representatives cover as many distinct keys as their number allows, so the facts gate
+    finds an agreeing representative for more members (see :func:`diverse_first`)."""
     rows: list[dict[str, Any]] = []
     for c in range(clustering.k):
         members = np.flatnonzero(clustering.labels == c)
@@ -72,8 +97,9 @@ def member_table(task: str, task_id: str, episode_ids: list[str], M: np.ndarray,
         dmed = M[med, members]
         scale = float(dmed.max()) or 1.0
         score = 0.5 * dmed / scale + 0.5 * (1.0 - quality[members])
-        order = members[np.lexsort((members, score))]
-        reps = order[:n_representatives(len(members), large_from)]
+        n_rep = n_representatives(len(members), large_from)
+        order = diverse_first(members[np.lexsort((members, score))], n_rep, rep_keys)
+        reps = order[:n_rep]
         rep_set = set(reps.tolist())
         rank = {int(m): r for r, m in enumerate(order)}
         near = {int(m): int(reps[int(np.argmin(M[m, reps]))]) for m in members}

@@ -279,3 +279,21 @@ def test_nested_min_height_keeps_a_strategys_slop_together(kinds, seed) -> None:
     assert adjusted_rand_score(truth, cluster_matrix(M).labels) == 1.0
     loose = cluster_matrix(M, ClusterSpec(nested_min_height=0.0))
     assert loose.k > len(kinds) and adjusted_rand_score(truth, loose.labels) < 0.95
+
+
+def test_representatives_cover_distinct_facts() -> None:
+    """Within the rank order, representatives prefer members with facts not yet covered (the
+    gate then finds an agreeing one for more members); ranks stay 'representatives first'."""
+    order = np.array([4, 0, 1, 2, 3])
+    keys = ["zone=left", "zone=left", "zone=right", "zone=left", "zone=left"]
+    from finevla_pipeline.dedupe.representatives import diverse_first
+    assert diverse_first(order, 2, keys).tolist() == [4, 2, 0, 1, 3]
+    assert diverse_first(order, 2, None).tolist() == order.tolist()
+    assert diverse_first(order, 3, ["a"] * 5).tolist() == order.tolist()  # topped up by rank
+    M = np.full((5, 5), 1.0)
+    np.fill_diagonal(M, 0.0)
+    cl = cluster_matrix(M)
+    df = member_table("t", "t-0", [f"s/{i}" for i in range(5)], M, cl, np.ones(5),
+                      rep_keys=["l", "l", "l", "r", "l"])
+    reps = df.filter(pl.col("is_representative"))
+    assert set(reps["episode_id"]) == {"s/0", "s/3"} and sorted(reps["rank"]) == [0, 1]
