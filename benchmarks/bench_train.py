@@ -15,6 +15,12 @@
    default: the same sim spec without a camera, so ACT does not add a ResNet).
    LeRobot's figure is batch / (updt_s + data_s) from its last log window.
 
+3. ``--step-costs``: ms per cpu-preset training step on synthetic batches (batch 64, 44-d
+   state, one thread; configurations interleaved, median of 4 x 15 steps): the text width
+   the TextResampler attends over (128 / 192 / 256 real tokens, both heads), and the camera
+   path (frozen EfficientNet-Lite0 features at 96 px, small_cnn at 64 / 96 px) vs state only;
+   plus the frozen encoder's feature throughput. ``--step-costs-only`` runs just that.
+
 A benchmark, not a timed test: on a shared machine compare the ratios of one run.
 """
 
@@ -191,6 +197,75 @@ def bench_sweep(config: str, ratio: str, steps: int, batch: int) -> dict:
     return out
 
 
+def _cost_setup(head: str, over: dict, batch: int = 64, ds: int = 44, da: int = 16,
+                text_len: int = 128):
+    from finevla_policy.config import preset
+    from finevla_policy.model import Batch, SteerableModel
+    from finevla_policy.train import _optimizer
+
+    p, t = preset("cpu", head, policy=over)
+    p.state_dim, p.action_dim, p.state_layout = ds, da, {"proprio": [0, 30], "object": [30, ds]}
+    torch.manual_seed(0)
+    model = SteerableModel(p).train()
+    opt, _ = _optimizer(model, t)
+    enc, size = over.get("image_encoder"), over.get("image_size", 96)
+    img = (torch.randint(0, 255, (batch, 1, 3, size, size), dtype=torch.uint8)
+           if enc == "small_cnn" else torch.randn(batch, 1, 4, 1280).half()
+           if enc == "efficientnet_lite0" else None)
+    text_len = over.get("max_text_tokens", text_len)
+    b = Batch(torch.randn(batch, ds), torch.randn(batch, text_len, 384),
+              torch.ones(batch, text_len, dtype=torch.bool), torch.randn(batch, 384),
+              torch.randn(batch, p.chunk_len, da), torch.ones(batch, p.chunk_len, dtype=torch.bool),
+              img)
+    return model, opt, b, torch.Generator().manual_seed(0)
+
+
+def _ms_per_step(model, opt, batch, gen, n: int) -> float:
+    t0 = time.perf_counter()
+    for _ in range(n):
+        loss = model.loss(batch, gen)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        opt.step()
+    return (time.perf_counter() - t0) / n * 1000
+
+
+def _interleaved(setups: dict, reps: int = 4, n: int = 15) -> dict:
+    for s in setups.values():
+        _ms_per_step(*s, 2)
+    runs: dict = {k: [] for k in setups}
+    for _ in range(reps):
+        for k, s in setups.items():
+            runs[k].append(_ms_per_step(*s, n))
+    return {k: float(np.median(v)) for k, v in runs.items()}
+
+
+def bench_step_costs() -> dict:
+    from finevla_policy.vision import FrozenImageEncoder
+
+    out: dict = {}
+    for head in ("oft", "flow"):
+        ms = _interleaved({w: _cost_setup(head, {"max_text_tokens": w}) for w in (128, 192, 256)})
+        out[f"text_tokens_{head}"] = {w: {"ms": round(v, 1), "vs_128": round(v / ms[128], 3)}
+                                      for w, v in ms.items()}
+    cams = {"state": {}, "efficientnet_lite0_96": {"image_encoder": "efficientnet_lite0"},
+            "small_cnn_64": {"image_encoder": "small_cnn", "image_size": 64},
+            "small_cnn_96": {"image_encoder": "small_cnn", "image_size": 96}}
+    ms = _interleaved({k: _cost_setup("oft", {**({"cameras": ["c"]} if v else {}), **v})
+                       for k, v in cams.items()})
+    out["camera_oft"] = {k: {"ms": round(v, 1), "vs_state": round(v / ms["state"], 2)}
+                         for k, v in ms.items()}
+    for size in (96, 128):
+        enc = FrozenImageEncoder(size, 2)
+        px = np.random.default_rng(0).integers(0, 255, (128, 3, size, size)).astype(np.uint8)
+        enc.encode(px[:8])
+        t0 = time.perf_counter()
+        enc.encode(px)
+        out[f"efficientnet_frames_per_s_{size}"] = round(128 / (time.perf_counter() - t0), 1)
+    return out
+
+
 def _args():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--dataset", type=Path, help="LeRobot v3.0 dataset with a 128 px camera")
@@ -207,6 +282,9 @@ def _args():
     p.add_argument("--skip-lerobot-train", action="store_true")
     p.add_argument("--sweep-config", help="pipeline config whose mixture --sweep-ratio to time")
     p.add_argument("--sweep-ratio", default="1:2")
+    p.add_argument("--step-costs", action="store_true",
+                   help="also time text widths and the camera path per training step")
+    p.add_argument("--step-costs-only", action="store_true")
     p.add_argument("--json", type=Path)
     return p.parse_args()
 
@@ -215,6 +293,12 @@ def main() -> int:
     a = _args()
     torch.set_num_threads(a.threads)
     a.work.mkdir(parents=True, exist_ok=True)
+    if a.step_costs_only:
+        res = {"step_costs": bench_step_costs()}
+        print(json.dumps(res, indent=2))
+        if a.json:
+            a.json.write_text(json.dumps(res, indent=2))
+        return 0
     cam = a.dataset or sim_dataset(a.work / "sim_cam", ["base_camera"], a.episodes)
     state = a.state_dataset or sim_dataset(a.work / "sim_state", [], a.episodes)
     res: dict = {"threads": a.threads, "batch_size": a.batch_size, "dataset": str(cam)}
@@ -246,6 +330,8 @@ def main() -> int:
         print(f"sweep: cpu preset oft {s['oft']['steps_per_s']:.1f} steps/s, flow "
               f"{s['flow']['steps_per_s']:.1f} steps/s on mixture {s['ratio']} -> 14 "
               f"policies x {s['preset_steps']} steps ~ {s['projected_sweep_h']:.2f} h")
+    if a.step_costs:
+        res["step_costs"] = bench_step_costs()
     if a.json:
         a.json.write_text(json.dumps(res, indent=2, default=str))
     print(json.dumps(res, indent=2, default=str))

@@ -38,7 +38,7 @@ class Batch:
     images: torch.Tensor | None = None
 
     def to(self, device: str | torch.device) -> Batch:
-        return Batch(*(None if v is None else v.to(device, non_blocking=True) for v in
+        return Batch(*(None if v is None else v.to(device) for v in
                        (self.state, self.text, self.text_mask, self.pooled, self.action,
                         self.valid, self.images)))
 

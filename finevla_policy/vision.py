@@ -95,7 +95,7 @@ class FrozenImageEncoder:
         starts = range(0, len(pixels), self.batch)
         for s in tqdm(starts, disable=not progress or len(pixels) <= self.batch,
                       desc="efficientnet features"):
-            x = torch.from_numpy(np.ascontiguousarray(pixels[s:s + self.batch]))
+            x = torch.from_numpy(np.array(pixels[s:s + self.batch]))  # a writable copy
             x = (x.to(self.device).float() - 127.0) / 128.0
             with torch.no_grad():
                 f = self.net.extract_features(x)

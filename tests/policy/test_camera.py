@@ -129,3 +129,16 @@ def test_bad_camera_config_and_frames_are_named(image_set):
     with pytest.raises(ValueError, match=r"frame sizes \{'cam': 64\} differ from image_size 96"):
         training_image_inputs(image_set, PolicyConfig(cameras=["cam"], image_size=96,
                                                       image_encoder="small_cnn"), "/nonexistent")
+
+
+def test_camera_training_is_seeded(tmp_path, text_cache_dir, image_set):
+    from finevla_policy.checkpoint import load_weights
+
+    pol = {**CAM, "image_encoder": "small_cnn"}
+    for name in ("a", "b"):
+        p, t = preset("smoke", "oft", policy=pol, train={**FAST, "steps": 12,
+                                                         "checkpoint_every": 12})
+        train_policy(image_set, tmp_path / name, p, t, text_cache_dir, progress=False)
+    wa, wb = (load_weights(tmp_path / n / "model.safetensors") for n in ("a", "b"))
+    assert any(k.startswith("images.cnn.") for k in wa)
+    assert all(bool((wa[k] == wb[k]).all()) for k in wa)
