@@ -1,7 +1,7 @@
 """MCAP -> LeRobot conversion speed, and our bag reader against rosbags on the same bag.
 
     .venv/bin/python benchmarks/bench_sources.py [--seconds 60] [--fps 30] [--size 640x480]
-                                                 [--joint-hz 100] [--json out.json]
+                                                 [--joint-hz 100] [--repeats 3] [--json out.json]
 
 The bag (written first, not timed, with rosbags' rosbag2 writer and ROS 2 Humble messages):
 one ``sensor_msgs/CompressedImage`` JPEG camera at ``--fps`` and ``--size``, joint states,
@@ -34,6 +34,8 @@ from pathlib import Path
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
+
+import numpy as np
 
 from finevla_pipeline.config import McapSpec
 from finevla_pipeline.sources.mcap import bag_episodes, prepare_mcap
@@ -95,12 +97,60 @@ def convert_halves(bag: Path, spec: McapSpec, out: Path) -> dict:
     return out_rows
 
 
+def measure(bag: Path, spec: McapSpec, seconds: float, work: Path) -> dict:
+    """One repeat: both decoders, the conversion end to end, and its halves."""
+    n_ours, t_ours = _timed(lambda: decode_ours(bag))
+    n_rb, t_rb = _timed(lambda: decode_rosbags(bag))
+    assert n_ours == n_rb, (n_ours, n_rb)
+    load0 = os.getloadavg()[0]
+    _, t_conv, cpu_conv, cpu_main = _cpu_timed(
+        lambda: prepare_mcap(bag.parent, spec, work / "out", "bench/mcap"))
+    halves = convert_halves(bag, spec, work / "halves")
+    shutil.rmtree(work, ignore_errors=True)
+    return {
+        "messages": n_ours,
+        "decode_ours_s": round(t_ours, 2), "decode_rosbags_s": round(t_rb, 2),
+        "decode_ours_msgs_per_s": round(n_ours / t_ours), "decode_rosbags_msgs_per_s":
+            round(n_rb / t_rb), "ours_vs_rosbags": round(t_rb / t_ours, 2),
+        "convert_s": round(t_conv, 2), "real_time_factor": round(seconds / t_conv, 2),
+        **{k: round(v, 2) for k, v in halves.items()},
+        "write_cpu_ours_vs_lerobot_encoder": round(
+            halves["write_ours_cpu_s"] / halves["write_lerobot_encoder_cpu_s"], 2),
+        "convert_cpu_s": round(cpu_conv, 2), "convert_main_thread_cpu_s": round(cpu_main, 2),
+        "cpu_s_per_recorded_s": round(cpu_conv / seconds, 3),
+        # with the machine to itself, 2 cores run the conversion in at least
+        # max(all threads' CPU / 2, the main thread's CPU) seconds
+        "real_time_factor_2_idle_cores_bound": round(seconds / max(cpu_conv / 2, cpu_main), 2),
+        "load_average_1min": round((load0 + os.getloadavg()[0]) / 2, 1),
+    }
+
+
+def report(i: int, r: dict) -> None:
+    print(f"## repeat {i}: 1-min load average {r['load_average_1min']} (mean of before/after "
+          "the conversion; other work on the machine slows every wall time)")
+    print(f"{'decode ours':<24}{r['decode_ours_s']:>9.2f}  {r['decode_ours_msgs_per_s']} msg/s")
+    print(f"{'decode rosbags':<24}{r['decode_rosbags_s']:>9.2f}  "
+          f"{r['decode_rosbags_msgs_per_s']} msg/s; ours is {r['ours_vs_rosbags']:.2f}x "
+          "rosbags' speed")
+    print(f"{'convert (end to end)':<24}{r['convert_s']:>9.2f}  real-time factor "
+          f"{r['real_time_factor']:.2f} (target >= 5)")
+    print(f"{'  CPU, all threads':<24}{r['convert_cpu_s']:>9.2f}  {r['cpu_s_per_recorded_s']:.3f} "
+          f"CPU s per recorded s; main thread {r['convert_main_thread_cpu_s']:.2f} s; bound on 2 "
+          f"idle cores: real-time factor <= {r['real_time_factor_2_idle_cores_bound']:.2f}")
+    print(f"{'  read + resample':<24}{r['read_resample_s']:>9.2f}")
+    for name, label in (("ours", "ours (FrameEncoder)"), ("lerobot_encoder", "LeRobot's encoder")):
+        print(f"{'  write, ' + label:<34}{r[f'write_{name}_s']:>7.2f} s wall, "
+              f"{r[f'write_{name}_cpu_s']:.2f} s CPU")
+    print(f"# write CPU, ours / LeRobot's encoder: {r['write_cpu_ours_vs_lerobot_encoder']:.2f}")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--fps", type=int, default=30)
     ap.add_argument("--size", default="640x480")
     ap.add_argument("--joint-hz", type=float, default=100.0)
+    ap.add_argument("--repeats", type=int, default=1, help="measurements of the same bag")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     w, h = (int(x) for x in args.size.split("x"))
@@ -109,51 +159,24 @@ def main() -> int:
         seconds=args.seconds, joint_hz=args.joint_hz, camera_hz=args.fps, image_size=(h, w))))
     size_mb = sum(f.stat().st_size for f in bag.glob("*.mcap")) / 2**20
     print(f"# bag: {args.seconds:.0f} s, camera {w}x{h} JPEG @ {args.fps} Hz, joints @ "
-          f"{args.joint_hz:.0f} Hz, {size_mb:.1f} MiB (written in {t_bag:.1f} s, not timed)")
+          f"{args.joint_hz:.0f} Hz, {size_mb:.1f} MiB (written in {t_bag:.1f} s, not timed); "
+          f"{os.cpu_count()} CPUs")
     spec = McapSpec.model_validate({**topic_map(), "fps": args.fps})
-    n_ours, t_ours = _timed(lambda: decode_ours(bag))
-    n_rb, t_rb = _timed(lambda: decode_rosbags(bag))
-    assert n_ours == n_rb, (n_ours, n_rb)
     import lerobot.datasets.lerobot_dataset  # noqa: F401 - imported before timing (~5-40 s)
 
-    _, t_conv, cpu_conv, cpu_main = _cpu_timed(
-        lambda: prepare_mcap(tmp / "bags", spec, tmp / "out", "bench/mcap"))
-    halves = convert_halves(bag, spec, tmp / "halves")
-    rows = {
-        "messages": n_ours, "bag_mib": round(size_mb, 1),
-        "decode_ours_s": round(t_ours, 2), "decode_rosbags_s": round(t_rb, 2),
-        "decode_ours_msgs_per_s": round(n_ours / t_ours), "decode_rosbags_msgs_per_s":
-            round(n_rb / t_rb), "ours_vs_rosbags": round(t_rb / t_ours, 2),
-        "convert_s": round(t_conv, 2), "real_time_factor": round(args.seconds / t_conv, 2),
-        **{k: round(v, 2) for k, v in halves.items()},
-        "write_cpu_ours_vs_lerobot_encoder": round(
-            halves["write_ours_cpu_s"] / halves["write_lerobot_encoder_cpu_s"], 2),
-        "convert_cpu_s": round(cpu_conv, 2), "convert_main_thread_cpu_s": round(cpu_main, 2),
-        "cpu_s_per_recorded_s": round(cpu_conv / args.seconds, 3),
-        # with the machine to itself, 2 cores run the conversion in at least
-        # max(all threads' CPU / 2, the main thread's CPU) seconds
-        "real_time_factor_2_idle_cores_bound": round(
-            args.seconds / max(cpu_conv / 2, cpu_main), 2),
-        "cpus": os.cpu_count(), "load_average_1min": round(os.getloadavg()[0], 1),
-    }
-    print(f"{'stage':<24}{'seconds':>9}  notes")
-    print(f"{'decode ours':<24}{t_ours:>9.2f}  {rows['decode_ours_msgs_per_s']} msg/s")
-    print(f"{'decode rosbags':<24}{t_rb:>9.2f}  {rows['decode_rosbags_msgs_per_s']} msg/s; "
-          f"ours is {rows['ours_vs_rosbags']:.2f}x rosbags' speed")
-    print(f"{'convert (end to end)':<24}{t_conv:>9.2f}  real-time factor "
-          f"{rows['real_time_factor']:.2f} (target >= 5)")
-    print(f"{'  CPU, all threads':<24}{cpu_conv:>9.2f}  {rows['cpu_s_per_recorded_s']:.3f} CPU s per "
-          f"recorded s; main thread {cpu_main:.2f} s; bound on 2 idle cores: real-time "
-          f"factor <= {rows['real_time_factor_2_idle_cores_bound']:.2f}")
-    print(f"# {rows['cpus']} CPUs, 1-min load average {rows['load_average_1min']} "
-          "(other work on the machine slows every wall time)")
-    print(f"{'  read + resample':<24}{halves['read_resample_s']:>9.2f}")
-    for name, label in (("ours", "ours (FrameEncoder)"), ("lerobot_encoder", "LeRobot's encoder")):
-        print(f"{'  write, ' + label:<34}{halves[f'write_{name}_s']:>7.2f} s wall, "
-              f"{halves[f'write_{name}_cpu_s']:.2f} s CPU")
-    print(f"# write CPU, ours / LeRobot's encoder: {rows['write_cpu_ours_vs_lerobot_encoder']:.2f}")
+    runs = []
+    for i in range(args.repeats):
+        runs.append(measure(bag, spec, args.seconds, tmp / f"run{i}"))
+        report(i, runs[-1])
+    med = {k: float(np.median([r[k] for r in runs])) for k in runs[0]}
+    print(f"# medians over {len(runs)}: real-time factor {med['real_time_factor']:.2f}, CPU "
+          f"bound {med['real_time_factor_2_idle_cores_bound']:.2f}, decode ours/rosbags "
+          f"{med['ours_vs_rosbags']:.2f}, write CPU ours/LeRobot's encoder "
+          f"{med['write_cpu_ours_vs_lerobot_encoder']:.2f}")
     if args.json:
-        Path(args.json).write_text(json.dumps(rows, indent=2) + "\n")
+        Path(args.json).write_text(json.dumps({"bag_mib": round(size_mb, 1), "cpus":
+                                               os.cpu_count(), "runs": runs, "median": med},
+                                              indent=2) + "\n")
     shutil.rmtree(tmp, ignore_errors=True)
     return 0
 
