@@ -14,8 +14,8 @@ import numpy as np
 
 from finevla_policy.eval.protocol import EnvAdapter, EvalConfig, Policy, TrialResult, TrialSpec
 from finevla_policy.eval.scoring import score_rollout
-from finevla_policy.eval.sim_io import env_action, observe
-from finevla_policy.sim.evaluate import StepLogger
+from finevla_policy.eval.sim_io import env_actions, observe
+from finevla_policy.eval.steplog import EvalStepLogger
 from finevla_policy.sim.tasks import get_task
 
 
@@ -36,7 +36,7 @@ def run_trial(env, policy: Policy, adapter: EnvAdapter, spec: TrialSpec, cfg: Ev
     k = cfg.exec_steps or getattr(policy, "exec_horizon", None) or policy.chunk_len
     if hasattr(policy, "begin_episode"):
         policy.begin_episode(spec, k)
-    log = StepLogger(env)
+    log = EvalStepLogger(env)
     log()
     limit, streak, once, ok = _bound(spec, cfg), 0, False, False
     t0, t_pol, steps = time.perf_counter(), 0.0, 0
@@ -48,8 +48,9 @@ def run_trial(env, policy: Policy, adapter: EnvAdapter, spec: TrialSpec, cfg: Ev
         chunk = np.asarray(policy.predict_chunk(state, spec.instruction, guidance=spec.guidance,
                                                 seed=spec.scene_seed * 1000 + steps))
         t_pol += time.perf_counter() - tp
-        for a in chunk[: min(k, limit - steps)]:
-            obs, _, _, _, info = env.step(env_action(u, adapter.action_fn(a, state)))
+        todo = chunk[: min(k, limit - steps)]
+        for a in env_actions(u, np.stack([adapter.action_fn(a, state) for a in todo])):
+            obs, _, _, _, info = env.step(a)
             steps += 1
             log()
             _grab(frames, camera, obs)

@@ -35,19 +35,24 @@ def env_action(u, recorded_action: np.ndarray):
     """A recorded action (per arm TCP target world xyzw + finger target) -> the
     ``pd_ee_pose`` controller's action (position relative to the arm base, XYZ Euler,
     gripper +1 open / -1 closed)."""
+    return env_actions(u, np.asarray(recorded_action)[None])[0]
+
+
+def env_actions(u, recorded: np.ndarray) -> list:
+    """:func:`env_action` of every row of ``recorded`` [k, Da_raw] (one rotation conversion
+    for the whole chunk)."""
     from finevla_policy.sim.envs import BIMANUAL_BASES, SINGLE_BASE, ArmEnv
 
-    a = np.asarray(recorded_action, dtype=np.float64).reshape(len(u.arm_names), ACTION_PER_ARM)
+    arms = len(u.arm_names)
+    a = np.asarray(recorded, dtype=np.float64).reshape(len(recorded), arms, ACTION_PER_ARM)
     bimanual = isinstance(u, ArmEnv)
-    out = {}
-    for i, arm in enumerate(u.arm_names):
-        base = np.array(BIMANUAL_BASES[arm] if bimanual else SINGLE_BASE)
-        q = a[i, 3:7]
-        norm = np.linalg.norm(q)
-        q = q / norm if norm > 1e-8 else np.array([0.0, 0.0, 0.0, 1.0])
-        eul = Rotation.from_quat(q).as_euler("XYZ")
-        g = 1.0 if a[i, 7] > GRIP_HALF else -1.0
-        out[arm] = np.concatenate([a[i, :3] - base, eul, [g]]).astype(np.float32)
+    q = a[:, :, 3:7].reshape(-1, 4)
+    norm = np.linalg.norm(q, axis=1, keepdims=True)
+    q = np.where(norm > 1e-8, q / np.maximum(norm, 1e-300), [0.0, 0.0, 0.0, 1.0])
+    eul = Rotation.from_quat(q).as_euler("XYZ").reshape(len(a), arms, 3)
+    grip = np.where(a[:, :, 7:8] > GRIP_HALF, 1.0, -1.0)
+    bases = np.array([BIMANUAL_BASES[arm] if bimanual else SINGLE_BASE for arm in u.arm_names])
+    out = np.concatenate([a[:, :, :3] - bases, eul, grip], axis=2).astype(np.float32)
     if bimanual:
-        return {"panda-0": out["left"], "panda-1": out["right"]}
-    return out["main"]
+        return [{"panda-0": row[0], "panda-1": row[1]} for row in out]
+    return [row[0] for row in out]

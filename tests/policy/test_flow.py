@@ -3,6 +3,7 @@ integrates from 0 to 1; training times follow t_max * (1 - Beta(a, b))."""
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from finevla_policy.heads import TrunkOutput
@@ -34,19 +35,22 @@ class _ConstantVelocity(FlowHead):
     """Test double: a velocity field that ignores its input and returns v, with the times it
     was called at recorded."""
 
-    def velocity(self, x_t, t, trunk):
-        self.times.append(t[0].item())
-        return torch.full_like(x_t, 0.5)
+    def fast_velocity(self, x, t, c):
+        self.times.append(t)
+        return torch.full_like(x, 0.5)
 
 
-def test_sampler_integrates_zero_to_one():
-    head = _ConstantVelocity(FlowConfig(num_steps=4), 8, 3, 2)
+@pytest.mark.parametrize("solver,times", [
+    ("euler", [0.0, 0.25, 0.5, 0.75]),
+    ("midpoint", [0.0, 0.125, 0.25, 0.375, 0.5, 0.625, 0.75, 0.875])])
+def test_sampler_integrates_zero_to_one(solver, times):
+    head = _ConstantVelocity(FlowConfig(num_steps=4, solver=solver), 8, 3, 2)
     head.times = []
     trunk = TrunkOutput(torch.zeros(2, 5, 8), torch.zeros(2, 5, dtype=torch.bool),
                         torch.zeros(2, 3, 8))
     x0 = torch.randn((2, 3, 2), generator=torch.Generator().manual_seed(7))
     out = head.sample(trunk, None, 1.0, torch.Generator().manual_seed(7))
-    assert head.times == [0.0, 0.25, 0.5, 0.75]  # starts at the noise end
+    assert head.times == times  # starts at the noise end, never evaluates at t = 1
     assert torch.allclose(out, x0 + 0.5)  # x(1) = x(0) + integral of v over [0, 1]
 
 

@@ -1,0 +1,97 @@
+"""The evaluation's sim log: the same :class:`~finevla_policy.sim.detectors.SimLog` as
+:class:`finevla_policy.sim.evaluate.StepLogger`, for a fraction of its cost per step.
+
+``StepLogger`` asks ``env.is_grasping(arm, obj)`` per pair: ManiSkill's Panda test builds
+two 4x4 torch matrices from the finger poses and normalises torch vectors of one row, about
+4.5 ms per pair on a loaded core, i.e. more than a third of an ``env.step`` for two cubes.
+:func:`grasp_matrix` runs the same test (the contact impulses of both fingers with the
+object divided by the physics time step, force >= ``min_force`` N and the angle to the
+finger's opening direction <= ``max_angle`` deg, both fingers) in float32 numpy, with the
+contact list read once per step. It applies to agents whose ``is_grasping`` is the Panda's;
+any other agent goes through ``env.is_grasping``. ``tests/eval/test_steplog.py`` pins the
+log equal to ``StepLogger``'s on scripted rollouts that grasp.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from finevla_policy.sim.detectors import SimLog
+
+MIN_FORCE = 0.5  # N, ManiSkill's Panda.is_grasping defaults
+MAX_ANGLE_DEG = 85.0
+
+
+def _opening_axis(raw_pose: np.ndarray) -> np.ndarray:
+    """Column 1 (the y axis) of the rotation of a (p, q wxyz) pose, float32 as ManiSkill."""
+    r, i, j, k = raw_pose[3:7].astype(np.float32)
+    two_s = np.float32(2.0) / np.float32(r * r + i * i + j * j + k * k)
+    return np.array([two_s * (i * j - k * r), 1 - two_s * (i * i + k * k),
+                     two_s * (j * k + i * r)], np.float32)
+
+
+def _unit(x: np.ndarray, eps: float = 1e-6) -> np.ndarray:
+    n = np.float32(np.linalg.norm(x))
+    return x * (np.float32(1.0) / (n if n >= eps else np.float32(1.0)))
+
+
+def _finger_ok(force: np.ndarray, direction: np.ndarray) -> bool:
+    if not np.linalg.norm(force) >= MIN_FORCE:
+        return False
+    dot = np.clip(np.dot(_unit(direction), _unit(force)), -1.0, 1.0)
+    return bool(np.rad2deg(np.arccos(np.float32(dot))) <= MAX_ANGLE_DEG)
+
+
+def _is_panda(agent) -> bool:
+    from mani_skill.agents.robots.panda.panda import Panda
+
+    return type(agent).is_grasping is Panda.is_grasping
+
+
+def grasp_matrix(u) -> np.ndarray:
+    """Bool [arms, objects]: the sim's grasp test of every arm and object of env ``u``
+    (unwrapped), False before the first step (as ``FineVLAEnv.is_grasping``)."""
+    out = np.zeros((len(u.arm_names), len(u.object_names)), bool)
+    if int(u.elapsed_steps[0]) == 0:
+        return out
+    from mani_skill.utils import sapien_utils
+
+    contacts = u.scene.px.get_contacts()
+    dt = np.float32(u.scene.px.timestep)
+    agents = u.arm_agents()
+    for a, arm in enumerate(u.arm_names):
+        ag = agents[arm]
+        if not _is_panda(ag):
+            out[a] = [u.is_grasping(arm, o) for o in u.object_names]
+            continue
+        fingers = [(ag.finger1_link, 1.0), (ag.finger2_link, -1.0)]
+        dirs = [sign * _opening_axis(f.pose.raw_pose[0].cpu().numpy()) for f, sign in fingers]
+        for o, name in enumerate(u.object_names):
+            ent = u.objects[name]._bodies[0].entity
+            out[a, o] = all(
+                _finger_ok(np.asarray(sapien_utils.get_pairwise_contact_impulse(
+                    contacts, f._bodies[0].entity, ent), np.float32) / dt, d)
+                for (f, _), d in zip(fingers, dirs, strict=True))
+    return out
+
+
+class EvalStepLogger:
+    """Collects a :class:`SimLog` while a policy steps an env (call after reset and each
+    step); the same rows as ``StepLogger``, the grasp test from :func:`grasp_matrix`."""
+
+    def __init__(self, env) -> None:
+        self.u = env.unwrapped
+        self.rows: dict[str, list] = {"tcp": [], "obj": [], "grasp": []}
+
+    def __call__(self) -> None:
+        u = self.u
+        self.rows["tcp"].append([u.tcp_pose(a) for a in u.arm_names])
+        self.rows["obj"].append([u.object_pose(o) for o in u.object_names])
+        self.rows["grasp"].append(grasp_matrix(u))
+
+    def log(self) -> SimLog:
+        u = self.u
+        return SimLog(arms=tuple(u.arm_names), objects=tuple(u.object_names),
+                      tcp=np.asarray(self.rows["tcp"]), obj=np.asarray(self.rows["obj"]),
+                      grasp=np.asarray(self.rows["grasp"], dtype=bool),
+                      zones={z: u.zone_xy(z) for z in u.zone_names})
