@@ -2,7 +2,9 @@
 
 The dataset is made with LeRobot's own ``LeRobotDataset.create`` / ``add_frame`` /
 ``save_episode`` / ``finalize`` (h264 video, streaming encoding), so what the DAG reads next is
-exactly what LeRobot writes. Beside it, ``finevla_conversion.parquet`` keeps one row per
+exactly what LeRobot writes; only the encoder thread is ours
+(:mod:`finevla_pipeline.sources.video_encode`: the same stream without LeRobot's per-frame PIL
+round trip). :func:`rejected_inputs` gives ``raw_episodes`` the rejected input episodes. Beside it, ``finevla_conversion.parquet`` keeps one row per
 input episode: where it came from, whether it was written (and as which episode index) or
 rejected, and the reason. A marker file records the hash of the inputs and of the source
 settings: an unchanged source is not converted again. Everything is written into a temporary
