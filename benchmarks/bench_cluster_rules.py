@@ -81,12 +81,18 @@ def _reps(tm, cl, y: list[str], facts, diverse: bool) -> tuple[int, list[str], i
             members.height, agree)
 
 
+def gt_retry(row: dict) -> bool:
+    """Retry per the ground truth: its ``retry`` label, or a ``retry`` step it recorded (one
+    seed-2 demo has a natural failed grasp and re-grasp under ``retry: false``)."""
+    return bool(row["retry"]) or "retry" in (row.get("step_names") or [])
+
+
 def sim_rows(cfg, source: str) -> list[dict]:
     from finevla_pipeline.dedupe.pipeline import read_matrices, source_facts
     from finevla_policy.sim.recording import read_ground_truth
     root = Path(cfg.root)
     gt = read_ground_truth(root / "raw" / source / "dataset")
-    truth = {int(r["episode_index"]): f"{r['variant']}|{'retry' if r['retry'] else 'once'}"
+    truth = {int(r["episode_index"]): f"{r['variant']}|{'retry' if gt_retry(r) else 'once'}"
              for r in gt.iter_rows(named=True)}
     mats = read_matrices(root / "dtw" / source)
     facts = source_facts(cfg, cfg.source(source), {e for m in mats for e in m.episode_ids})
