@@ -76,19 +76,21 @@ def _zeros64(n):
 @nb.njit(cache=True, nogil=True)
 def _gather(F, offs, lens, idx, buf, stride, rows):
     """buf[(t*stride + d)*W + lane] = frame t of sequence idx[lane] for t < rows (zero past
-    its end), d < F's dims. Frame-major: each frame's lanes are written while in L1."""
+    its end), d < F's dims. Frame-major, lanes innermost: each frame's lane vectors are
+    written whole while in L1."""
     dim = F.shape[1]
+    Ff = F.reshape(-1)
+    src = np.empty(LANES, np.int64)
     for t in range(rows):
-        o = t * stride * LANES
+        o = np.uint64(t * stride * LANES)
         for ln in range(LANES):
             s = idx[ln]
-            if t < lens[s]:
-                f = offs[s] + t
-                for d in range(dim):
-                    buf[o + d * LANES + ln] = F[f, d]
-            else:
-                for d in range(dim):
-                    buf[o + d * LANES + ln] = 0.0
+            src[ln] = (offs[s] + t) * dim if t < lens[s] else -1
+        for d in range(dim):
+            od = o + np.uint64(d * LANES)
+            for ln in range(_UW):
+                f = src[ln]
+                buf[od + ln] = Ff[f + d] if f >= 0 else 0.0
 
 
 @nb.njit(cache=True, nogil=True)
@@ -138,15 +140,17 @@ def _work_buffers(lens, sx, sy):
     Y = _zeros64(maxlen * sy * LANES)
     B = _zeros64((maxlen + 1) * _NF * LANES)
     E = _zeros64(maxlen * 2 * LANES)
-    return X, Y, B, E, np.empty((4, LANES), np.int64)
+    idx = np.full((5, LANES), -1, np.int64)  # row 4: the X sequences now in X
+    return X, Y, B, E, idx
 
 
 @nb.njit(cache=True, nogil=True)
 def _load_block(F, offs, lens, pa, pb, blk, idx, X, Y, sx, sy, qst):
     """Lanes of block ``blk``: pair indices into ``idx[0]``/``idx[1]``, lengths into
     ``idx[2]``/``idx[3]``, frames gathered into ``X``/``Y`` (with the dot form's slots,
-    ``_norms``, when ``qst`` names quaternion starts); returns the block's (rows, cols). A short last block
-    repeats its last pair."""
+    ``_norms``, when ``qst`` names quaternion starts); returns the block's (rows, cols). A
+    short last block repeats its last pair. Pairs sorted by length often keep the same X
+    sequences for several blocks: X is then not gathered again (``idx[4]``: what X holds)."""
     npairs = pa.shape[0]
     n = 0
     m = 0
@@ -158,7 +162,12 @@ def _load_block(F, offs, lens, pa, pb, blk, idx, X, Y, sx, sy, qst):
         idx[3, ln] = lens[pb[p]]
         n = max(n, idx[2, ln])
         m = max(m, idx[3, ln])
-    _gather(F, offs, lens, idx[0], X, sx, n + 1)
+    same = True
+    for ln in range(LANES):
+        same = same and idx[4, ln] == idx[0, ln]
+    if not same:
+        _gather(F, offs, lens, idx[0], X, sx, n + 1)
+        idx[4, :] = idx[0, :]
     _gather(F, offs, lens, idx[1], Y, sy, m)
     if qst.shape[0]:
         top = np.empty((qst.shape[0], LANES))
