@@ -4,6 +4,7 @@ Inference entry point::
 
     policy = load_policy("data/policies/1:2/oft")
     chunk = policy.predict_chunk(state, "pick up the red cube", guidance=1.0, seed=0)
+    # a policy with a camera path also takes images={camera: rgb} (policy.cameras)
 """
 
 from __future__ import annotations
