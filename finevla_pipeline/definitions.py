@@ -50,6 +50,17 @@ NON_SOURCE_GROUPS = ("train", "evaluate", "bench", "report")
 SOURCE_ASSETS = dg.AssetSelection.all() - dg.AssetSelection.groups(*NON_SOURCE_GROUPS)
 
 
+# finevla_main_multiprocess starts its step processes from a forkserver that imported, once,
+# the code location's modules and what a step process needs to open the instance (SQLite
+# storage, SQLAlchemy, alembic): a step process then starts without importing them again
+# (Dagster's default start method, spawn, re-imports all of it per step: ~10 s a step on 2
+# cores). Module names only: nothing is imported until the executor starts the server.
+FORKSERVER_PRELOAD = [
+    "dagster", "dagster._core.instance.factory", "dagster._core.storage.sqlite_storage",
+    "dagster._core.storage.legacy_storage", "alembic", "finevla_pipeline.launcher",
+    "polars", "numpy", "finevla_pipeline.definitions", *ASSET_MODULES]
+
+
 def _jobs(partitions: dg.PartitionsDefinition) -> list[dg.UnresolvedAssetJobDefinition]:
     """The jobs of this code location (the per-source ones over ``partitions``)."""
     return [
@@ -61,9 +72,11 @@ def _jobs(partitions: dg.PartitionsDefinition) -> list[dg.UnresolvedAssetJobDefi
                         "source."),
         dg.define_asset_job(
             "finevla_main_multiprocess", selection=SOURCE_ASSETS, partitions_def=partitions,
-            executor_def=dg.multiprocess_executor,
+            executor_def=dg.multiprocess_executor.configured(
+                {"start_method": {"forkserver": {"preload_modules": FORKSERVER_PRELOAD}}},
+                name="multiprocess_forkserver"),
             description="finevla_main with one process per step (large partitions: steps "
-                        "overlap)."),
+                        "overlap), forked from a server that imported the code location once."),
         # the training mixtures, one run per ratio partition (reads every training source)
         dg.define_asset_job(
             "training_mixtures_job", selection=dg.AssetSelection.assets("training_mixtures"),

@@ -86,3 +86,20 @@ def test_one_vocabulary_of_direction_words() -> None:
     for a in vocab.DIRECTIONS:
         for b in vocab.DIRECTIONS:
             assert bench_vocab.DIRECTION.contradicts(a, b) == (vocab.OPPOSITE[a] == b), (a, b)
+
+
+def test_the_multiprocess_job_forks_step_processes_from_a_preloaded_server() -> None:
+    """``finevla_main_multiprocess`` uses a forkserver whose preload list names modules that
+    exist (a renamed module would silently be skipped by the server: every step process
+    would import it again)."""
+    import importlib.util
+
+    from finevla_pipeline import definitions
+
+    job = definitions.build_defs().resolve_job_def("finevla_main_multiprocess")
+    assert job.executor_def.name == "multiprocess_forkserver"
+    assert set(definitions.ASSET_MODULES) <= set(definitions.FORKSERVER_PRELOAD)
+    missing = [m for m in definitions.FORKSERVER_PRELOAD if importlib.util.find_spec(m) is None]
+    assert missing == []
+    assert definitions.build_defs().resolve_job_def("finevla_main").executor_def.name == \
+        "in_process"
