@@ -25,12 +25,14 @@ signals by the propagation gate's ``review.label_facts.signal_facts``; see
 :func:`finevla_pipeline.dedupe.pipeline.fact_key`), every cluster is split into its
 members' distinct keys, so no cluster mixes strategies the instruction can name. A member
 without facts (``None``: the annotator failed) stays with the others of its cluster that
-have none. Before the split, the nested cut's clusters of one paper-cut cluster whose
-members all share one known key are merged again (``merge_uniform``): the facts say one
-label fits them all (on the sim suite: two DTW shapes of one top approach, 1.2–1.9 apart).
-The paper cut itself is never undone (on the real G1 recordings every member has the same
-few observable facts, and its two clusters stay). The action-only DTW cannot see which of two
-cubes at random positions moved, nor a 90 deg tilt next to a retry; the facts can.
+have none. Before the split, DTW clusters whose members all share one known key are merged
+(``merge_uniform``): the facts say one label fits them all (on the sim suite: two DTW
+shapes of one top approach, 1.2–1.9 apart; six Pose demos that the paper cut split into
+five at their own slop, merge heights 0.08, 0.22, 0.39, 0.40, 0.93). This also undoes a
+paper-cut split: on the real G1 recordings every member has the same few observable facts
+(right arm, no held turn or tilt, no retry), so its two DTW clusters (7 and 5) become one.
+The action-only DTW cannot see which of two cubes at random positions moved, nor a 90 deg
+tilt next to a retry; the facts can.
 
 Edge cases, each with its reason in :class:`Clustering`:
 
@@ -200,7 +202,7 @@ def cluster_matrix(M: np.ndarray, spec: ClusterSpec | None = None,
     cl = _cut(check_matrix(M), spec)
     if fact_keys is None or not spec.split_facts:
         return cl
-    labels, extra = split_by_facts(cl.labels, fact_keys, spec.merge_uniform, cl.top)
+    labels, extra = split_by_facts(cl.labels, fact_keys, spec.merge_uniform)
     return Clustering(labels, int(labels.max()) + 1, cl.heights, cl.cut_height,
                       f"{cl.rule}; {extra:+d} cluster(s) by signal facts", cl.top)
 

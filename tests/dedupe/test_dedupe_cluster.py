@@ -246,10 +246,12 @@ def test_cluster_matrix_splits_by_facts() -> None:
     cl = cluster_matrix(M, fact_keys=keys)
     assert cl.k == 2 and cl.labels.tolist() == [0, 0, 0, 1, 1, 1] and "signal facts" in cl.rule
     assert cluster_matrix(M, ClusterSpec(split_facts=False), keys).k == 1
-    # two DTW blocks, both with one fact key: the paper cut between them is never undone
+    # two DTW blocks with one fact key each: the same key merges them, different keys not
     M2 = np.where(np.arange(6)[:, None] // 3 == np.arange(6)[None, :] // 3, 1.0, 9.0)
     np.fill_diagonal(M2, 0.0)
-    assert cluster_matrix(M2, fact_keys=["arm=right"] * 6).k == 2
+    assert cluster_matrix(M2, fact_keys=["arm=right"] * 6).k == 1
+    assert cluster_matrix(M2, fact_keys=["arm=right"] * 3 + ["arm=left"] * 3).k == 2
+    assert cluster_matrix(M2, ClusterSpec(merge_uniform=False), ["arm=right"] * 6).k == 2
 
 
 class _F:  # stands in for review.label_facts.Facts (attributes only)
@@ -297,3 +299,4 @@ def test_representatives_cover_distinct_facts() -> None:
                       rep_keys=["l", "l", "l", "r", "l"])
     reps = df.filter(pl.col("is_representative"))
     assert set(reps["episode_id"]) == {"s/0", "s/3"} and sorted(reps["rank"]) == [0, 1]
+

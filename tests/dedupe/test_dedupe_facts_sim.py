@@ -37,7 +37,9 @@ SIM = {"tasks": ["FineVLA-Color-v1", "FineVLA-Pose-v1"], "episodes_per_variant":
 def _truth(root: DataRoot) -> dict[str, str]:
     from finevla_policy.sim.recording import read_ground_truth
     gt = read_ground_truth(root.raw_dataset_dir("sim"))
-    return {f"sim/{r['episode_index']}": f"{r['variant']}|{bool(r['retry'])}"
+    # a retry is the label or a recorded retry step (a natural failed grasp)
+    return {f"sim/{r['episode_index']}":
+            f"{r['variant']}|{bool(r['retry']) or 'retry' in (r['step_names'] or [])}"
             for r in gt.iter_rows(named=True)}
 
 
