@@ -98,19 +98,21 @@ class DiTBlock(nn.Module):
         return _split(k, self.cross.num_heads), _split(v, self.cross.num_heads)
 
     def fast(self, x: torch.Tensor, mod: tuple[torch.Tensor, ...], kv: tuple,
-             keep: torch.Tensor) -> torch.Tensor:
-        """:meth:`forward` with the modulations ``mod`` (six [1, 1, d]) and the keys/values
-        ``kv`` precomputed; ``keep`` [B, 1, 1, S] is True on real trunk tokens."""
-        s1, b1, g1, s2, b2, g2 = mod
-        h = self.norm1(x) * (1 + s1) + b1
-        x = x + g1 * _self_attention(self.attn, h)
-        q = F.linear(self.norm_x(x), self.cross.in_proj_weight[: x.shape[-1]],
-                     self.cross.in_proj_bias[: x.shape[-1]])
+             mask: torch.Tensor) -> torch.Tensor:
+        """:meth:`forward` with the modulations ``mod`` (six [1, 1, d], the scales as
+        ``1 + s``) and the keys/values ``kv`` precomputed; ``mask`` [B, 1, 1, S] is the
+        additive attention mask (-inf on padding). Fused ops: one dispatch where forward
+        has two (each costs more than the arithmetic at these sizes)."""
+        sc1, b1, g1, sc2, b2, g2 = mod
+        d = x.shape[-1]
+        h = torch.addcmul(b1, F.layer_norm(x, (d,), eps=self.norm1.eps), sc1)
+        x = torch.addcmul(x, g1, _self_attention(self.attn, h))
+        q = F.linear(self.norm_x(x), self.cross.in_proj_weight[:d], self.cross.in_proj_bias[:d])
         att = F.scaled_dot_product_attention(_split(q, self.cross.num_heads), *kv,
-                                             attn_mask=keep)
+                                             attn_mask=mask)
         x = x + self.cross.out_proj(_merge(att))
-        h = self.norm2(x) * (1 + s2) + b2
-        return x + g2 * self.mlp(h)
+        h = torch.addcmul(b2, F.layer_norm(x, (d,), eps=self.norm2.eps), sc2)
+        return torch.addcmul(x, g2, self.mlp(h))
 
 
 def _split(x: torch.Tensor, heads: int) -> torch.Tensor:
@@ -125,20 +127,22 @@ def _merge(x: torch.Tensor) -> torch.Tensor:
 
 def _self_attention(mha: nn.MultiheadAttention, h: torch.Tensor) -> torch.Tensor:
     """``mha(h, h, h)`` (no mask) through one fused projection and SDPA."""
-    q, k, v = F.linear(h, mha.in_proj_weight, mha.in_proj_bias).chunk(3, dim=-1)
+    b, t, d = h.shape
     n = mha.num_heads
-    att = F.scaled_dot_product_attention(_split(q, n), _split(k, n), _split(v, n))
-    return mha.out_proj(_merge(att))
+    qkv = F.linear(h, mha.in_proj_weight, mha.in_proj_bias).view(b, t, 3, n, d // n)
+    q, k, v = qkv.permute(2, 0, 3, 1, 4).unbind(0)
+    return mha.out_proj(_merge(F.scaled_dot_product_attention(q, k, v)))
 
 
 @dataclass
 class Conditioning:
     """What :meth:`FlowHead.prepare` caches for one chunk: per block the trunk's keys and
-    values, the attention mask, the adaLN modulations per evaluation time, and ``split``:
-    the batch size of the cond half when cond and uncond are stacked (0: cond only)."""
+    values, the additive attention mask, the adaLN modulations per evaluation time, and
+    ``split``: the batch size of the cond half when cond and uncond are stacked (0: cond
+    only)."""
 
     kv: list[tuple[torch.Tensor, torch.Tensor]]
-    keep: torch.Tensor
+    mask: torch.Tensor
     mods: dict[float, tuple[list[tuple[torch.Tensor, ...]], tuple[torch.Tensor, torch.Tensor]]]
     split: int
     guidance: float
@@ -153,6 +157,11 @@ def _stack_trunks(cond: TrunkOutput, uncond: TrunkOutput) -> tuple[torch.Tensor,
         toks.append(F.pad(tr.tokens, (0, 0, 0, extra)))
         pads.append(F.pad(tr.pad, (0, extra), value=True))
     return torch.cat(toks), torch.cat(pads)
+
+
+def _scales_plus_one(parts: tuple[torch.Tensor, ...], at: tuple[int, ...]) -> list:
+    """adaLN modulations with the scales at positions ``at`` stored as ``1 + s``."""
+    return [1 + p if i in at else p for i, p in enumerate(parts)]
 
 
 def solver_times(solver: str, k: int) -> list[float]:
@@ -201,25 +210,27 @@ class FlowHead(ActionHead):
         """Cache the chunk-independent work of every velocity evaluation at ``times``."""
         guided = uncond is not None and guidance != 1.0
         ctx, pad = _stack_trunks(cond, uncond) if guided else (cond.tokens, cond.pad)
-        keep = ~pad[:, None, None, :]
+        mask = torch.zeros(pad.shape, device=ctx.device).masked_fill(pad, float("-inf"))
         kv = [blk.cross_kv(ctx) for blk in self.blocks]
         uniq = list(dict.fromkeys(times))  # python floats: the keys the sampler looks up
         temb = self.time_mlp(timestep_embedding(torch.tensor(uniq, device=ctx.device),
                                                 self.pos.shape[1]))
-        per_block = [blk.ada(temb)[:, None, None].chunk(6, dim=-1) for blk in self.blocks]
-        out = self.ada_out(temb)[:, None, None].chunk(2, dim=-1)
+        per_block = [_scales_plus_one(blk.ada(temb)[:, None, None].chunk(6, dim=-1), (0, 3))
+                     for blk in self.blocks]
+        out = _scales_plus_one(self.ada_out(temb)[:, None, None].chunk(2, dim=-1), (1,))
         mods = {t: ([tuple(m[j] for m in pb) for pb in per_block], (out[0][j], out[1][j]))
                 for j, t in enumerate(uniq)}
-        return Conditioning(kv, keep, mods, cond.tokens.shape[0] if guided else 0,
-                            float(guidance))
+        return Conditioning(kv, mask[:, None, None, :], mods,
+                            cond.tokens.shape[0] if guided else 0, float(guidance))
 
     def fast_velocity(self, x: torch.Tensor, t: float, c: Conditioning) -> torch.Tensor:
         """The (guided) velocity at ``x`` [B, H, Da] and scalar time ``t`` from the cache."""
         blocks_mod, (shift, scale) = c.mods[t]
         h = self.action_in(torch.cat([x, x]) if c.split else x) + self.pos[None]
         for blk, mod, kv in zip(self.blocks, blocks_mod, c.kv, strict=True):
-            h = blk.fast(h, mod, kv, c.keep)
-        v = self.out(self.norm_out(h) * (1 + scale) + shift)
+            h = blk.fast(h, mod, kv, c.mask)
+        v = self.out(torch.addcmul(shift, F.layer_norm(h, (h.shape[-1],), eps=self.norm_out.eps),
+                                   scale))
         if not c.split:
             return v
         vc, vu = v[: c.split], v[c.split:]
