@@ -132,22 +132,28 @@ def ab(a, seqs: list[np.ndarray]) -> int:
         for fn in variants(1).values():
             fn()
         one = thread_best(variants(1), a.repeat)
-        multi, _ = best_of_rounds(variants(a.threads), a.repeat)
+        from dtaidistance import dtw_ndim
+
+        dtai = {"dtaidistance euclidean": lambda: dtw_ndim.distance_matrix_fast(
+            seqs, inner_dist="euclidean", parallel=True)}
+        multi, _ = best_of_rounds({**variants(a.threads), **dtai}, a.repeat)
+    dt = multi.pop("dtaidistance euclidean")
     base1, basem = one[f"old kernel ({a.ab})"], multi[f"old kernel ({a.ab})"]
     print(f"A/B: N={n}, {cells / 1e6:.1f} Mcells, best of {a.repeat} interleaved rounds; "
           f"load average {os.getloadavg()[0]:.2f} at the end")
     print(f"{'kernel':28s} {'1 thread (CPU s)':>17s} {'vs old':>7s} "
-          f"{f'{a.threads} threads (wall s)':>19s} {'vs old':>7s}")
+          f"{f'{a.threads} threads (wall s)':>19s} {'vs old':>7s} {'vs dtai':>8s}")
     for k in one:
         print(f"{k:28s} {one[k]:17.4f} {base1 / one[k]:6.3f}x {multi[k]:19.4f} "
-              f"{basem / multi[k]:6.3f}x")
+              f"{basem / multi[k]:6.3f}x {dt / multi[k]:7.2f}x")
+    print(f"{'dtaidistance euclidean':28s} {'':17s} {'':7s} {dt:19.4f}")
     off = np.abs(M_new - M_old)
     print(f"new vs old normalised distances: max abs {off.max():.2e} (old dot form: ~1e-8 "
           f"per frame on duplicates, the new form exactly 0)")
     if a.json:
         with open(a.json, "w") as f:
             json.dump({"cells": cells, "one_thread_cpu_s": one, "threads": a.threads,
-                       "multi_wall_s": multi, "max_abs_new_vs_old": float(off.max()),
+                       "multi_wall_s": multi, "dtaidistance_wall_s": dt, "max_abs_new_vs_old": float(off.max()),
                        "loadavg": os.getloadavg()[0]}, f, indent=2)
     return 0
 
