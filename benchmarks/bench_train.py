@@ -85,19 +85,22 @@ def bench_ours_data(dataset: Path, video_key: str, work: Path, batch: int, batch
     text = text_table(ts, work / "text", 128)
     allst = np.concatenate([e.state for e in ts.episodes])
     alla = np.concatenate([e.action for e in ts.episodes])
+    # the trainer's camera path (small_cnn): per-episode uint8 frames [T, 1, 3, 128, 128]
+    # (episodes are in dataset index order, so the cache rows split by episode length)
+    ends = np.cumsum([len(e.state) for e in ts.episodes])[:-1]
+    images = np.split(np.asarray(frames)[:, None], ends)
     sampler = ChunkSampler(ts, list(range(len(ts.episodes))), QuantileNorm.fit(allst),
-                           QuantileNorm.fit(alla), text, CHUNK)
+                           QuantileNorm.fit(alla), text, CHUNK, images)
     out = {"frame_cache_build_s": cache_s}
     for name, to_float in (("samples_per_s", False), ("samples_per_s_float", True)):
         rng = np.random.default_rng(0)
         t0 = time.perf_counter()
         for _ in range(batches):
-            idx = sampler.sample_indices(rng, batch)
-            b = sampler._gather(*idx)
-            img = torch.from_numpy(frames[idx[0]])  # uint8 [B, 3, 128, 128]
+            b = sampler.sample(rng, batch)
+            img = b.images  # uint8 [B, 1, 3, 128, 128]
             if to_float:  # what LeRobot hands over; our loop does this on the device
                 img = img.float().div_(255)
-            assert img.shape == (batch, 3, 128, 128) and b.action.shape[1] == CHUNK
+            assert img.shape == (batch, 1, 3, 128, 128) and b.action.shape[1] == CHUNK
         out[name] = batch * batches / (time.perf_counter() - t0)
     return out
 

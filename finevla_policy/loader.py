@@ -53,8 +53,9 @@ class ChunkSampler:
         keep = sorted(set(episodes))
         pos = {e: i for i, e in enumerate(keep)}
         eps = [ts.episodes[e] for e in keep]
-        self._images_t = None if images is None else torch.from_numpy(
-            np.concatenate([images[e] for e in keep]))
+        # numpy, not torch: a numpy gather of uint8 frames [B, C, 3, S, S] ran ~10x faster
+        # than torch's advanced indexing here (1.5 vs 16 ms for 64 frames of 128 px)
+        self._images = None if images is None else np.concatenate([images[e] for e in keep])
         self.state = state_norm.normalize(np.concatenate([e.state for e in eps]))
         self.action = action_norm.normalize(np.concatenate([e.action for e in eps]))
         lengths = np.array([len(e.state) for e in eps], np.int64)
@@ -106,5 +107,5 @@ class ChunkSampler:
             pooled=self.text.pooled[ti],
             action=self._action_t[torch.from_numpy(chunk_idx)],
             valid=torch.from_numpy(valid),
-            images=None if self._images_t is None else self._images_t[frames],
+            images=None if self._images is None else torch.from_numpy(self._images[frame_idx]),
         )
