@@ -320,9 +320,14 @@ def main() -> int:
     if not a.skip_lerobot_train:
         res["lerobot_train"] = bench_lerobot_train(state, a.work, a.batch_size, a.steps,
                                                    a.threads)
-        res["train_ratio"] = (res["ours_train"]["samples_per_s"]
-                              / res["lerobot_train"]["samples_per_s"])
-        print(f"training: ours cpu preset {res['ours_train']['samples_per_s']:.0f} samples/s "
+        # A-B-A: ours again after lerobot-train, so a load change on the shared machine
+        # between the two timings shows (the ratio uses the mean of both of ours)
+        res["ours_train_after"] = bench_ours_train(state, a.work, a.batch_size, a.steps)
+        ours = [res[k]["samples_per_s"] for k in ("ours_train", "ours_train_after")]
+        res["train_ratio"] = float(np.mean(ours)) / res["lerobot_train"]["samples_per_s"]
+        res["train_ratio_range"] = [o / res["lerobot_train"]["samples_per_s"] for o in ours]
+        print(f"training: ours cpu preset {np.mean(ours):.0f} samples/s (before/after "
+              f"{ours[0]:.0f}/{ours[1]:.0f}) "
               f"({res['ours_train']['params']} params), lerobot-train ACT "
               f"{res['lerobot_train']['samples_per_s']:.0f} samples/s "
               f"({res['lerobot_train']['params']} params) -> {res['train_ratio']:.2f}x "
