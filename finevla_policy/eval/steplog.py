@@ -35,9 +35,7 @@ def _unit(x: np.ndarray, eps: float = 1e-6) -> np.ndarray:
     return x * (np.float32(1.0) / (n if n >= eps else np.float32(1.0)))
 
 
-def _finger_ok(force: np.ndarray, direction: np.ndarray) -> bool:
-    if not np.linalg.norm(force) >= MIN_FORCE:
-        return False
+def _angle_ok(force: np.ndarray, direction: np.ndarray) -> bool:
     dot = np.clip(np.dot(_unit(direction), _unit(force)), -1.0, 1.0)
     return bool(np.rad2deg(np.arccos(np.float32(dot))) <= MAX_ANGLE_DEG)
 
@@ -54,24 +52,36 @@ def grasp_matrix(u) -> np.ndarray:
     out = np.zeros((len(u.arm_names), len(u.object_names)), bool)
     if int(u.elapsed_steps[0]) == 0:
         return out
-    from mani_skill.utils import sapien_utils
-
     contacts = u.scene.px.get_contacts()
     dt = np.float32(u.scene.px.timestep)
     agents = u.arm_agents()
     for a, arm in enumerate(u.arm_names):
-        ag = agents[arm]
-        if not _is_panda(ag):
+        if _is_panda(agents[arm]):
+            out[a] = _panda_grasps(u, agents[arm], contacts, dt)
+        else:
             out[a] = [u.is_grasping(arm, o) for o in u.object_names]
+    return out
+
+
+def _panda_grasps(u, agent, contacts, dt: np.float32) -> list[bool]:
+    """Panda.is_grasping of every object: both fingers' contact force >= MIN_FORCE and
+    within MAX_ANGLE_DEG of the finger's opening direction (read only when forces pass)."""
+    from mani_skill.utils import sapien_utils
+
+    fingers = (agent.finger1_link, agent.finger2_link)
+    dirs: list[np.ndarray] | None = None
+    out = []
+    for name in u.object_names:
+        ent = u.objects[name]._bodies[0].entity
+        forces = [np.asarray(sapien_utils.get_pairwise_contact_impulse(
+            contacts, f._bodies[0].entity, ent), np.float32) / dt for f in fingers]
+        if not all(np.linalg.norm(f) >= MIN_FORCE for f in forces):
+            out.append(False)
             continue
-        fingers = [(ag.finger1_link, 1.0), (ag.finger2_link, -1.0)]
-        dirs = [sign * _opening_axis(f.pose.raw_pose[0].cpu().numpy()) for f, sign in fingers]
-        for o, name in enumerate(u.object_names):
-            ent = u.objects[name]._bodies[0].entity
-            out[a, o] = all(
-                _finger_ok(np.asarray(sapien_utils.get_pairwise_contact_impulse(
-                    contacts, f._bodies[0].entity, ent), np.float32) / dt, d)
-                for (f, _), d in zip(fingers, dirs, strict=True))
+        if dirs is None:
+            axes = [_opening_axis(f.pose.raw_pose[0].cpu().numpy()) for f in fingers]
+            dirs = [axes[0], -axes[1]]
+        out.append(all(_angle_ok(f, d) for f, d in zip(forces, dirs, strict=True)))
     return out
 
 
