@@ -8,7 +8,9 @@ call library code, write outputs through ``finevla_pipeline.storage`` and return
 
 from __future__ import annotations
 
+import atexit
 import functools
+import gc
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -51,10 +53,24 @@ def __getattr__(name: str) -> Any:
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
+@functools.cache
+def freeze_gc_at_exit() -> None:
+    """Once per process: at exit, move every live object to the collector's permanent
+    generation before the interpreter tears down. A process that imported LeRobot (torch,
+    torchvision, datasets) otherwise spends seconds in the final garbage collections after
+    the run is over (measured: 4.3 s -> 0.8 s for ``import lerobot.datasets.lerobot_dataset``
+    then exit; 10-15 s of a loaded machine's ``dagster job execute`` tail). Objects are still
+    freed by reference counting; only cyclic garbage is left to the OS, as at any exit."""
+    atexit.register(gc.freeze)
+
+
 class FineVLAResource(dg.ConfigurableResource):
     """Gives assets the validated config and the data-root layout."""
 
     config_path: str = ""  # empty: $FINEVLA_CONFIG or the repository's finevla.yaml
+
+    def setup_for_execution(self, context: dg.InitResourceContext) -> None:
+        freeze_gc_at_exit()  # the process running the steps exits promptly after the run
 
     def config(self) -> Config:
         """The config; a source with a bad entry raises its error only when asked for."""

@@ -103,3 +103,29 @@ def test_the_multiprocess_job_forks_step_processes_from_a_preloaded_server() -> 
     assert missing == []
     assert definitions.build_defs().resolve_job_def("finevla_main").executor_def.name == \
         "in_process"
+
+
+FREEZE_PROBE = """
+import dagster as dg
+from finevla_pipeline.assets.common import FineVLAResource
+
+class Cycle:
+    def __del__(self):
+        print("collected at exit", flush=True)
+
+if {setup}:
+    with dg.build_resources({{"finevla": FineVLAResource()}}):
+        pass
+c = Cycle(); c.me = c; del c  # cyclic garbage: only the collector frees it
+"""
+
+
+def test_a_process_that_ran_the_resource_skips_the_final_collections() -> None:
+    """After the resource was set up, exit leaves live objects to the OS instead of
+    collecting them (LeRobot's imports make that collection take seconds)."""
+    out = {}
+    for setup in (False, True):
+        res = subprocess.run([sys.executable, "-c", FREEZE_PROBE.format(setup=setup)], cwd=ROOT,
+                             capture_output=True, text=True, timeout=300, check=True)
+        out[setup] = "collected at exit" in res.stdout
+    assert out == {False: True, True: False}
