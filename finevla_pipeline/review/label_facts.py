@@ -91,8 +91,13 @@ def _held_rotation(held: list[KStep]) -> tuple[str, bool]:
     yaw = sum((k.rotation_deg or 0.0) * (1 if k.rotation_direction == "counterclockwise"
                                           else -1)
               for k in held if k.rotation_axis == "vertical" and k.rotation_direction)
-    tilt = any((k.rotation_deg or 0.0) >= MIN_TILT_DEG for k in held
-               if k.rotation_axis in ("forward", "lateral"))
+    # one tilt the annotator split over consecutive steps (39 deg + 21 deg) is one tilt:
+    # sum the degrees per axis before the threshold
+    per_axis: dict[str, float] = {}
+    for k in held:
+        if k.rotation_axis in ("forward", "lateral"):
+            per_axis[k.rotation_axis] = per_axis.get(k.rotation_axis, 0.0) + (k.rotation_deg or 0.0)
+    tilt = any(deg >= MIN_TILT_DEG for deg in per_axis.values())
     rot = "none" if abs(yaw) < MIN_HELD_YAW_DEG else (
         "counterclockwise" if yaw > 0 else "clockwise")
     return rot, tilt
