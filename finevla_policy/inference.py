@@ -34,6 +34,7 @@ class SteerablePolicy:
         self._cache = text_cache
         self._text: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self.cameras = list(model.cfg.cameras)
+        self.image_size = int(model.cfg.image_size)  # the closed-loop env renders at this size
         self._image_encoder = None  # the frozen EfficientNet, built on first use
 
     @classmethod

@@ -46,7 +46,8 @@ def run_trial(env, policy: Policy, adapter: EnvAdapter, spec: TrialSpec, cfg: Ev
         state = adapter.state_fn(raw_state, env_state)
         tp = time.perf_counter()
         chunk = np.asarray(policy.predict_chunk(state, spec.instruction, guidance=spec.guidance,
-                                                seed=spec.scene_seed * 1000 + steps))
+                                                seed=spec.scene_seed * 1000 + steps,
+                                                **_camera_kwargs(policy, obs)))
         t_pol += time.perf_counter() - tp
         todo = chunk[: min(k, limit - steps)]
         for a in env_actions(u, np.stack([adapter.action_fn(a, state) for a in todo])):
@@ -65,6 +66,26 @@ def run_trial(env, policy: Policy, adapter: EnvAdapter, spec: TrialSpec, cfg: Ev
                        success_once=once, subgoals=s.subgoals, credit=s.credit,
                        critical_done=s.critical_done, followed=s.followed, reading=s.reading,
                        policy_seconds=t_pol, env_seconds=seconds - t_pol)
+
+
+def policy_cameras(policy: Policy) -> tuple[str, ...]:
+    """The cameras a policy reads (``FinePolicy.cameras``); none for state-only policies and
+    the test doubles."""
+    return tuple(getattr(policy, "cameras", None) or ())
+
+
+def _camera_kwargs(policy: Policy, obs) -> dict:
+    """``images=`` for a policy with cameras: this step's image of each of its cameras (the env
+    was made with them; ``predict_chunk`` resizes as the frame cache did in training)."""
+    cams = policy_cameras(policy)
+    if not cams:
+        return {}
+    sensors = obs.get("sensor_data", {}) if isinstance(obs, dict) else {}
+    missing = [c for c in cams if c not in sensors]
+    if missing:
+        raise ValueError(f"the policy reads cameras {list(cams)} but the env's observation has "
+                         f"no image of {missing}; make the env with cameras={list(cams)}")
+    return {"images": {c: sensors[c]["rgb"][0].cpu().numpy().astype(np.uint8) for c in cams}}
 
 
 def _grab(frames: list | None, camera: str | None, obs) -> None:

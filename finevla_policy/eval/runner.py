@@ -67,14 +67,16 @@ def _init_worker(factory: Callable[[], Policy], adapter: EnvAdapter, cfg: EvalCo
 
 
 def _run_batch(specs: list[TrialSpec]) -> list[TrialResult]:
-    from finevla_policy.eval.rollout import run_trial
+    from finevla_policy.eval.rollout import policy_cameras, run_trial
     from finevla_policy.sim.envs import make_env
 
     out = []
+    cams = policy_cameras(_W["policy"])
+    size = int(getattr(_W["policy"], "image_size", 0) or 128)
     for spec in specs:
         env = _W["envs"].get(spec.task)
-        if env is None:
-            env = _W["envs"][spec.task] = make_env(spec.task)
+        if env is None:  # a camera policy's env renders its cameras, a state-only one none
+            env = _W["envs"][spec.task] = make_env(spec.task, cameras=cams, image_size=size)
         try:
             out.append(run_trial(env, _W["policy"], _W["adapter"], spec, _W["cfg"]))
         except Exception as err:  # noqa: BLE001 (a broken trial keeps its row with the reason)
