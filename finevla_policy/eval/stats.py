@@ -33,7 +33,8 @@ def wilson(k: int, n: int, z: float = Z95) -> Rate:
     den = 1 + z * z / n
     mid = (p + z * z / (2 * n)) / den
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return Rate(int(k), int(n), p, max(0.0, mid - half), min(1.0, mid + half))
+    # clamp into [0, p] and [p, 1]: at k = 0 (or n) mid - half is a rounding error off p
+    return Rate(int(k), int(n), p, min(p, max(0.0, mid - half)), max(p, min(1.0, mid + half)))
 
 
 def _rate(df: pl.DataFrame, col: str) -> dict:

@@ -49,8 +49,9 @@ def factors_png(summary: dict) -> bytes:
             if r and r["n"]:
                 xs.append(j + i * width)
                 ys.append(r["rate"])
-                err[0].append(r["rate"] - r["lo"])
-                err[1].append(r["hi"] - r["rate"])
+                # the Wilson bounds can sit a rounding error inside the rate (lo 2.8e-17 at 0)
+                err[0].append(max(0.0, r["rate"] - r["lo"]))
+                err[1].append(max(0.0, r["hi"] - r["rate"]))
         ax.bar(xs, ys, width, yerr=np.array(err) if xs else None, capsize=3,
                label=f"{g['mode']} instruction, guidance {g['guidance']:g}")
     ax.set_xticks([j + 0.4 - width / 2 for j in range(len(FACTORS))], FACTORS)

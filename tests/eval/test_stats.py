@@ -72,3 +72,21 @@ def test_summary_per_factor_and_ood():
     assert g["ood"]["n"] == 2 and g["ood"]["followed"]["rate"] == 0.0
     assert "arm" not in g["factors"]  # OOD trials are reported apart, not as the ID factor
     assert [r["ood"] for r in g["tasks"]].count(True) == 1
+
+
+def test_wilson_bounds_never_cross_the_rate():
+    # at k = 0 the closed form's lower bound is a rounding error above 0 (2.8e-17 for n = 12)
+    for n in range(1, 200):
+        for k in (0, 1, n - 1, n):
+            r = wilson(max(0, k), n)
+            assert r.lo <= r.rate <= r.hi
+
+
+def test_factor_plot_draws_zero_rates():
+    from finevla_policy.eval.suite import factors_png
+
+    z = wilson(0, 12)
+    rate = {"k": 0, "n": 12, "rate": 0.0, "lo": 2.8e-17, "hi": z.hi}  # as an older summary has it
+    summary = {"groups": [{"mode": "fg", "guidance": 1.0,
+                           "factors": {"colour": {"followed": rate}}}]}
+    assert factors_png(summary)[:8] == b"\x89PNG\r\n\x1a\n"
