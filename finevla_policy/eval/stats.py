@@ -68,6 +68,28 @@ def steerability(df: pl.DataFrame, pair: tuple[str, str], rng: np.random.Generat
     return out | {"boot": boot} if keep_boot else out
 
 
+def _decided(df: pl.DataFrame) -> pl.DataFrame:
+    """Trials whose factor detector read something (a lifted cube, an approach side, a
+    rotation, a pose): the policy executed *a* variant, right or wrong."""
+    if "reading" not in df.columns:
+        return df.clear()
+    r = pl.col("reading").cast(pl.Utf8)
+    return df.filter(r.is_not_null() & (r != "None") & (r != ""))
+
+
+def steerability_decided(df: pl.DataFrame, pair: tuple[str, str]) -> dict:
+    """S restricted to decided trials: P(follow A | asked A, decided) + P(follow B | asked B,
+    decided) - 1. The plain S counts every failed trial as "did the other one", so a weak
+    policy that ignores language scores below 0; this one stays near 0 for it, and is NaN
+    when either variant has no decided trial. ``n`` is the number of decided trials."""
+    d = _decided(df)
+    a, b = (d.filter(pl.col("variant") == v) for v in pair)
+    if a.height == 0 or b.height == 0:
+        return {"S": float("nan"), "n": int(d.height)}
+    s = float(a["followed"].cast(pl.Float64).mean() + b["followed"].cast(pl.Float64).mean() - 1)
+    return {"S": s, "n": int(d.height)}
+
+
 def _group_stats(g: pl.DataFrame) -> dict:
     return {"n": g.height, "success": _rate(g, "success_end"),
             "success_once": _rate(g, "success_once"), "followed": _rate(g, "followed"),
@@ -88,6 +110,7 @@ def per_task(df: pl.DataFrame, seed: int = 0) -> list[dict]:
             if pair.len():
                 a, b = pair[0].split("|")
                 row["steerability"] = steerability(ind, (a, b), rng, keep_boot=True)
+                row["steerability_decided"] = steerability_decided(ind, (a, b))
             rows.append(row)
         for var in sorted(t.filter(pl.col("ood"))["variant"].unique().to_list()):
             o = t.filter(pl.col("variant") == var)
@@ -123,6 +146,8 @@ def summarize(df: pl.DataFrame, seed: int = 0) -> dict:
             "score_id": _nanmean(task_scores), "score_ood": _nanmean(ood_scores),
             "score_all": _nanmean(task_scores + ood_scores),
             "S_mean": _nanmean(s_all), "S_mean_lo": s_lo, "S_mean_hi": s_hi,
+            "S_decided_mean": _nanmean([r["steerability_decided"]["S"] for r in tasks
+                                        if "steerability_decided" in r]),
             "follow_factor_mean": _nanmean([v["followed"]["rate"] for v in factors.values()])})
     return out
 

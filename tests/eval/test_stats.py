@@ -90,3 +90,31 @@ def test_factor_plot_draws_zero_rates():
     summary = {"groups": [{"mode": "fg", "guidance": 1.0,
                            "factors": {"colour": {"followed": rate}}}]}
     assert factors_png(summary)[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def _with_readings(t: pl.DataFrame, readings: list[str]) -> pl.DataFrame:
+    return t.with_columns(pl.Series("reading", readings))
+
+
+def test_steerability_among_decided_trials():
+    from finevla_policy.eval.stats import steerability_decided
+
+    rng = np.random.default_rng(0)
+    # a language-blind policy that does *a* variant in half the scenes (always red) and
+    # fails the rest: plain S is -0.5, among decided trials it is 0
+    t = _trials([1, 0, 1, 0], [0, 0, 0, 0])
+    t = _with_readings(t, ["red_cube", "red_cube", "None", "None"] * 2)
+    assert steerability(t, ("red", "blue"), rng)["S"] == pytest.approx(-0.5)
+    d = steerability_decided(t, ("red", "blue"))
+    assert d["S"] == pytest.approx(0.0) and d["n"] == 4
+    # a steerable policy that often fails: plain S is 0, decided S is 1
+    s = _with_readings(_trials([1, 1, 0, 0], [1, 1, 0, 0]),
+                       ["red_cube", "blue_cube"] * 2 + ["None"] * 4)
+    assert steerability(s, ("red", "blue"), rng)["S"] == pytest.approx(0.0)
+    assert steerability_decided(s, ("red", "blue"))["S"] == pytest.approx(1.0)
+    # nothing decided for one variant: NaN, and the summary carries it per task and as a mean
+    none = _with_readings(_trials([0, 0], [0, 0]), ["None"] * 4)
+    assert np.isnan(steerability_decided(none, ("red", "blue"))["S"])
+    (g,) = summarize(s)["groups"]
+    assert g["S_decided_mean"] == pytest.approx(1.0)
+    assert g["tasks"][0]["steerability_decided"]["S"] == pytest.approx(1.0)
