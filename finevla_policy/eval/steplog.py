@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from finevla_policy.sim.detectors import SimLog
+from finevla_policy.sim.evaluate import StepLogger
 
 MIN_FORCE = 0.5  # N, ManiSkill's Panda.is_grasping defaults
 MAX_ANGLE_DEG = 85.0
@@ -85,23 +85,9 @@ def _panda_grasps(u, agent, contacts, dt: np.float32) -> list[bool]:
     return out
 
 
-class EvalStepLogger:
-    """Collects a :class:`SimLog` while a policy steps an env (call after reset and each
-    step); the same rows as ``StepLogger``, the grasp test from :func:`grasp_matrix`."""
+class EvalStepLogger(StepLogger):
+    """``StepLogger`` with the grasp test from :func:`grasp_matrix` (numpy, the same answers
+    as ManiSkill's per-pair ``is_grasping``)."""
 
-    def __init__(self, env) -> None:
-        self.u = env.unwrapped
-        self.rows: dict[str, list] = {"tcp": [], "obj": [], "grasp": []}
-
-    def __call__(self) -> None:
-        u = self.u
-        self.rows["tcp"].append([u.tcp_pose(a) for a in u.arm_names])
-        self.rows["obj"].append([u.object_pose(o) for o in u.object_names])
-        self.rows["grasp"].append(grasp_matrix(u))
-
-    def log(self) -> SimLog:
-        u = self.u
-        return SimLog(arms=tuple(u.arm_names), objects=tuple(u.object_names),
-                      tcp=np.asarray(self.rows["tcp"]), obj=np.asarray(self.rows["obj"]),
-                      grasp=np.asarray(self.rows["grasp"], dtype=bool),
-                      zones={z: u.zone_xy(z) for z in u.zone_names})
+    def grasp_row(self):
+        return grasp_matrix(self.u)

@@ -41,8 +41,12 @@ class StepLogger:
         u = self.u
         self.rows["tcp"].append([u.tcp_pose(a) for a in u.arm_names])
         self.rows["obj"].append([u.object_pose(o) for o in u.object_names])
-        self.rows["grasp"].append([[u.is_grasping(a, o) for o in u.object_names]
-                                   for a in u.arm_names])
+        self.rows["grasp"].append(self.grasp_row())
+
+    def grasp_row(self) -> list[list[bool]]:
+        """arms x objects: is the arm grasping the object (ManiSkill's own test)."""
+        u = self.u
+        return [[u.is_grasping(a, o) for o in u.object_names] for a in u.arm_names]
 
     def log(self) -> SimLog:
         u = self.u
