@@ -26,6 +26,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 ALL_RATIOS = ("raw_only", "1:4", "1:2", "1:1", "2:1", "4:1", "fg_only")
+# training / evaluation order: the two ends and the middle first, so an interrupted sweep
+# already has the comparison the targets are about; then the rest of the curve
+RUN_ORDER = ("raw_only", "fg_only", "1:1", "1:4", "4:1", "1:2", "2:1")
 SINGLE_TASKS = ("color", "approach", "rotate", "stack", "pose")
 EVAL_PRESETS = {"smoke": {"episodes": 1, "videos": 1, "max_steps": 80},
                 "cpu": {"episodes": 10, "videos": 2}, "paper": {"episodes": 25, "videos": 4}}
@@ -55,7 +58,8 @@ def write_config(args: argparse.Namespace) -> Path:
            "sim": {"tasks": tasks, "episodes_per_variant": args.episodes_per_variant,
                    "seed": args.seed, "cameras": ["base_camera"], "image_size": 64}}
     cfg = {"data_root": str(out / "data"), "sources": [src],
-           "train": {"sources": [src["name"]], "ratios": list(args.ratios), "seed": args.seed}}
+           "train": {"sources": [src["name"]], "ratios": list(args.ratios), "seed": args.seed,
+                     "fg_set": args.fg_set}}
     out.mkdir(parents=True, exist_ok=True)
     path = out / "finevla.yaml"
     path.write_text(yaml.safe_dump(cfg, sort_keys=False))
@@ -83,8 +87,8 @@ def plan(args: argparse.Namespace, root: Path, source: str) -> list[Stage]:
                     root / "verified" / f"{source}.parquet")]
     stages += [Stage("mixture", "training_mixtures", r, root / "mixtures" / r / "manifest.parquet")
                for r in args.ratios]
-    for r in args.ratios:
-        for h in args.heads:
+    for h in args.heads:  # one head's whole curve before the next head's
+        for r in run_order(args.ratios):
             pk = f"{h}|{r}"
             stages.append(Stage("train", "policy_checkpoints", pk, root / "policies" / r / h,
                                 {"ops": {"policy_checkpoints": {"config": {
@@ -95,6 +99,12 @@ def plan(args: argparse.Namespace, root: Path, source: str) -> list[Stage]:
                                 {"ops": {"policy_evaluations": {"config": ev}}}))
     stages.append(Stage("report", "pipeline_report", None, None))
     return stages
+
+
+def run_order(ratios: list[str]) -> list[str]:
+    """``ratios`` in RUN_ORDER (ratios outside it keep their order, after it)."""
+    return ([r for r in RUN_ORDER if r in ratios]
+            + [r for r in ratios if r not in RUN_ORDER])
 
 
 def is_done(stage: Stage) -> bool:
@@ -188,6 +198,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="single: colour/approach/rotate/stack/pose; bimanual: arm + OOD")
     p.add_argument("--tasks", type=lambda s: s.split(","), default=list(SINGLE_TASKS))
     p.add_argument("--episodes-per-variant", type=int, default=30)
+    p.add_argument("--fg-set", choices=["verified", "representatives"], default="verified",
+                   help="FG labels to train on: verified = representatives + propagated "
+                   "members (default here: representatives alone leave fg_only with under "
+                   "half the demos), representatives = the paper's FG dataset")
     p.add_argument("--eval-episodes", type=int, default=0, help="0: the preset's")
     p.add_argument("--train-steps", type=int, default=0, help="0: the preset's")
     p.add_argument("--eval-max-steps", type=int, default=0, help="0: the preset's / task's")
