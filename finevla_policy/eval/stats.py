@@ -1,5 +1,7 @@
 """Statistics of a trial table: Wilson intervals, steerability S per pair, the per-factor
-table (ID average, OOD, all-tasks average) and a paired bootstrap between checkpoints.
+table (ID average, OOD, all-tasks average), S among decided trials with a cluster bootstrap
+interval over scene seeds, and paired bootstraps between checkpoints (of any metric, and of
+S among decided trials).
 
 Trial tables are the frames of :func:`finevla_policy.eval.runner.trials_frame`.
 """
@@ -7,6 +9,8 @@ Trial tables are the frames of :func:`finevla_policy.eval.runner.trials_frame`.
 from __future__ import annotations
 
 import math
+import warnings
+import zlib
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -77,17 +81,105 @@ def _decided(df: pl.DataFrame) -> pl.DataFrame:
     return df.filter(r.is_not_null() & (r != "None") & (r != ""))
 
 
-def steerability_decided(df: pl.DataFrame, pair: tuple[str, str]) -> dict:
+def _scene_counts(df: pl.DataFrame, pair: tuple[str, str],
+                  scenes: list[int] | None = None) -> tuple[list[int], np.ndarray]:
+    """Per scene (``episode``) of one task: [followed A, decided A, followed B, decided B]
+    among the decided trials, a ``[scenes, 4]`` array over ``scenes`` (default: every scene
+    either variant ran in, decided or not, so resampling scenes keeps undecided ones)."""
+    if scenes is None:
+        scenes = sorted(df.filter(pl.col("variant").is_in(list(pair)))["episode"].unique()
+                        .to_list())
+    pos = {e: i for i, e in enumerate(scenes)}
+    out = np.zeros((len(scenes), 4))
+    d = _decided(df)
+    for j, v in enumerate(pair):
+        part = d.filter(pl.col("variant") == v).group_by("episode").agg(
+            pl.col("followed").cast(pl.Float64).sum().alias("k"), pl.len().alias("n"))
+        for e, k, n in part.iter_rows():
+            if e in pos:
+                out[pos[e], 2 * j:2 * j + 2] = (k, n)
+    return scenes, out
+
+
+def _s_from_counts(c: np.ndarray) -> np.ndarray:
+    """S among decided trials from summed counts ``[..., 4]``: NaN where a variant has none.
+    Rounded to 12 digits, so 1/3 + 2/3 - 1 is 0 and not -5.6e-17 (an interval's end that
+    lands on 0 must read as 0 for the "within its interval of 0" test)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = c[..., 0] / c[..., 1] + c[..., 2] / c[..., 3] - 1
+    return np.round(np.where((c[..., 1] > 0) & (c[..., 3] > 0), s, np.nan), 12)
+
+
+def _boot_counts(c: np.ndarray, rng: np.random.Generator, n_boot: int) -> np.ndarray:
+    """Cluster bootstrap: resample the scenes (rows of ``c``) with replacement, sum counts."""
+    idx = rng.integers(0, len(c), size=(n_boot, len(c)))
+    return c[idx].sum(axis=1)
+
+
+def _undecided_reason(c: np.ndarray, pair: tuple[str, str]) -> str | None:
+    if not len(c):
+        return "no trials of the pair"
+    tot = c.sum(axis=0)
+    miss = [v for v, n in zip(pair, (tot[1], tot[3])) if n == 0]
+    return (f"no decided trial for variant {', '.join(repr(v) for v in miss)} "
+            f"({len(c)} scenes; the factor detector read nothing)") if miss else None
+
+
+def _percentile(boot: np.ndarray) -> tuple[float | None, float | None, float]:
+    """95% percentile interval over the defined resamples, and the share left undefined."""
+    ok = np.round(boot[~np.isnan(boot)], 12)  # a mean over pairs adds rounding again
+    if not len(ok):
+        return None, None, 1.0
+    lo, hi = np.quantile(ok, [0.025, 0.975])
+    return float(lo), float(hi), float(1 - len(ok) / len(boot))
+
+
+def steerability_decided(df: pl.DataFrame, pair: tuple[str, str], n_boot: int = 2000,
+                         seed: int | list[int] = 0, keep_boot: bool = False) -> dict:
     """S restricted to decided trials: P(follow A | asked A, decided) + P(follow B | asked B,
     decided) - 1. The plain S counts every failed trial as "did the other one", so a weak
     policy that ignores language scores below 0; this one stays near 0 for it, and is NaN
-    when either variant has no decided trial. ``n`` is the number of decided trials."""
-    d = _decided(df)
-    a, b = (d.filter(pl.col("variant") == v) for v in pair)
-    if a.height == 0 or b.height == 0:
-        return {"S": float("nan"), "n": int(d.height)}
-    s = float(a["followed"].cast(pl.Float64).mean() + b["followed"].cast(pl.Float64).mean() - 1)
-    return {"S": s, "n": int(d.height)}
+    when either variant has no decided trial. ``n`` is the number of decided trials.
+
+    Interval (``lo``, ``hi``): a cluster bootstrap over the pair's scenes (``n_boot``
+    resamples of the shared scene seeds with replacement, S recomputed from the decided
+    trials of the drawn scenes; seeded, so deterministic), the 95% percentile interval over
+    the resamples where both variants have a decided trial (``undefined_share`` is the share
+    of resamples where one has none). ``None`` with a ``reason`` when S itself is undefined."""
+    scenes, c = _scene_counts(df, pair)
+    tot = c.sum(axis=0)
+    n = int(tot[1] + tot[3])
+    reason = _undecided_reason(c, pair)
+    out = {"S": float("nan"), "lo": None, "hi": None, "n": n, "n_a": int(tot[1]),
+           "n_b": int(tot[3]), "scenes": len(scenes), "reason": reason,
+           "undefined_share": None}
+    boot = np.full(n_boot, np.nan)
+    if reason is None:
+        boot = _s_from_counts(_boot_counts(c, np.random.default_rng(seed), n_boot))
+        lo, hi, undef = _percentile(boot)
+        out |= {"S": float(_s_from_counts(tot)), "lo": lo, "hi": hi, "undefined_share": undef}
+    return out | {"boot": boot} if keep_boot else out
+
+
+def decided_mean(rows: list[dict]) -> dict:
+    """Mean S among decided trials over pairs (the ``steerability_decided`` dicts, each kept
+    with its ``boot``), with a 95% interval from the per-pair resamples (pairs resampled
+    independently, the mean over the pairs a resample defines). Pairs whose S is undefined
+    are left out and listed with their reason; no pair defined gives ``None``."""
+    ok = [r for r in rows if r["reason"] is None]
+    excluded = [{"task": r.get("task"), "reason": r["reason"]} for r in rows
+                if r["reason"] is not None]
+    out = {"mean": None, "lo": None, "hi": None, "pairs": len(ok), "excluded": excluded,
+           "reason": None}
+    if not ok:
+        out["reason"] = "no pair with decided trials of both variants" if rows else "no pairs"
+        return out
+    with warnings.catch_warnings():  # a resample where no pair is defined: NaN, dropped
+        warnings.simplefilter("ignore", RuntimeWarning)
+        boot = np.nanmean(np.stack([r["boot"] for r in ok]), axis=0)
+    lo, hi, undef = _percentile(boot)
+    return out | {"mean": round(float(np.mean([r["S"] for r in ok])), 12), "lo": lo, "hi": hi,
+                  "undefined_share": undef}
 
 
 def _group_stats(g: pl.DataFrame) -> dict:
@@ -110,13 +202,33 @@ def per_task(df: pl.DataFrame, seed: int = 0) -> list[dict]:
             if pair.len():
                 a, b = pair[0].split("|")
                 row["steerability"] = steerability(ind, (a, b), rng, keep_boot=True)
-                row["steerability_decided"] = steerability_decided(ind, (a, b))
+                row["steerability_decided"] = steerability_decided(
+                    ind, (a, b), seed=[seed, zlib.crc32(task.encode())], keep_boot=True)
             rows.append(row)
         for var in sorted(t.filter(pl.col("ood"))["variant"].unique().to_list()):
             o = t.filter(pl.col("variant") == var)
             rows.append({"task": task, "task_name": f"{o['task_name'][0]}:{var}",
                          "factor": o["factor"][0], "ood": True, **_group_stats(o)})
     return rows
+
+
+def _decided_rows(tasks: list[dict], factor: str | None = None) -> list[dict]:
+    return [{**r["steerability_decided"], "task": r["task_name"]} for r in tasks
+            if "steerability_decided" in r and factor in (None, r["factor"])]
+
+
+def _factors(ind: pl.DataFrame, tasks: list[dict]) -> dict:
+    """Per ID factor: rates, mean S over its pairs and S among decided trials with its
+    interval (``S_decided``: :func:`decided_mean` over the factor's pairs)."""
+    factors = {}
+    for f in FACTORS:
+        fd = ind.filter(pl.col("factor") == f)
+        if fd.height:
+            s = [r["steerability"]["S"] for r in tasks
+                 if r["factor"] == f and not r["ood"] and "steerability" in r]
+            factors[f] = {**_group_stats(fd), "S": float(np.mean(s)) if s else float("nan"),
+                          "S_decided": decided_mean(_decided_rows(tasks, f))}
+    return factors
 
 
 def summarize(df: pl.DataFrame, seed: int = 0) -> dict:
@@ -127,18 +239,15 @@ def summarize(df: pl.DataFrame, seed: int = 0) -> dict:
     for (mode, g), part in sorted(ok.group_by(["mode", "guidance"]), key=lambda x: x[0]):
         tasks = per_task(part, seed)
         ind = part.filter(~pl.col("ood"))
-        factors = {}
-        for f in FACTORS:
-            fd = ind.filter(pl.col("factor") == f)
-            if fd.height:
-                s = [r["steerability"]["S"] for r in tasks
-                     if r["factor"] == f and not r["ood"] and "steerability" in r]
-                factors[f] = {**_group_stats(fd), "S": float(np.mean(s)) if s else float("nan")}
+        factors = _factors(ind, tasks)
         task_scores = [r["credit"]["mean"] for r in tasks if not r["ood"]]
         ood_scores = [r["credit"]["mean"] for r in tasks if r["ood"]]
         s_all = [r["steerability"]["S"] for r in tasks if "steerability" in r]
         s_lo, s_hi = _mean_boot_ci([r["steerability"].pop("boot") for r in tasks
                                     if "steerability" in r])
+        decided = decided_mean(_decided_rows(tasks))
+        for r in tasks:
+            r.get("steerability_decided", {}).pop("boot", None)
         out["groups"].append({
             "mode": mode, "guidance": g, "tasks": tasks, "factors": factors,
             "id": _group_stats(ind), "ood": _group_stats(part.filter(pl.col("ood"))),
@@ -146,8 +255,8 @@ def summarize(df: pl.DataFrame, seed: int = 0) -> dict:
             "score_id": _nanmean(task_scores), "score_ood": _nanmean(ood_scores),
             "score_all": _nanmean(task_scores + ood_scores),
             "S_mean": _nanmean(s_all), "S_mean_lo": s_lo, "S_mean_hi": s_hi,
-            "S_decided_mean": _nanmean([r["steerability_decided"]["S"] for r in tasks
-                                        if "steerability_decided" in r]),
+            "S_decided_mean": _nanmean([r["S"] for r in _decided_rows(tasks)]),
+            "S_decided_mean_ci": decided,
             "follow_factor_mean": _nanmean([v["followed"]["rate"] for v in factors.values()])})
     return out
 
@@ -188,3 +297,64 @@ def paired_bootstrap(a: pl.DataFrame, b: pl.DataFrame, metric: str = "followed",
     lo, hi = np.quantile(boot, [0.025, 0.975])
     return {"diff": float(s.sum() / m.sum()), "lo": float(lo), "hi": float(hi),
             "n": int(j.height), "scenes": len(s), "p_le_0": float((boot <= 0).mean())}
+
+
+def _id_pairs(df: pl.DataFrame, mode: str, guidance: float) -> pl.DataFrame:
+    ok = df.filter((pl.col("error").fill_null("") == "") & ~pl.col("ood")
+                   & pl.col("pair").is_not_null())
+    return ok.filter((pl.col("mode") == mode) & (pl.col("guidance") == guidance))
+
+
+def _pair_diff_boot(ta: pl.DataFrame, tb: pl.DataFrame, pair: tuple[str, str], rng,
+                    n_boot: int) -> tuple[dict, np.ndarray | None]:
+    """One task: S_decided(b) - S_decided(a) over the scenes both ran, and its resamples
+    (the same scene draw for both checkpoints: paired)."""
+    ea = set(ta.filter(pl.col("variant").is_in(list(pair)))["episode"].to_list())
+    scenes = sorted(ea & set(tb.filter(pl.col("variant").is_in(list(pair)))["episode"]
+                             .to_list()))
+    _, ca = _scene_counts(ta, pair, scenes)
+    _, cb = _scene_counts(tb, pair, scenes)
+    why = [f"{name}: {r}" for name, c in (("a", ca), ("b", cb))
+           if (r := _undecided_reason(c, pair)) is not None]
+    row = {"scenes": len(scenes), "reason": "; ".join(why) or None}
+    if why:
+        return row, None
+    row["diff"] = float(_s_from_counts(cb.sum(axis=0)) - _s_from_counts(ca.sum(axis=0)))
+    idx = rng.integers(0, len(scenes), size=(n_boot, len(scenes)))
+    return row, _s_from_counts(cb[idx].sum(axis=1)) - _s_from_counts(ca[idx].sum(axis=1))
+
+
+def paired_bootstrap_decided(a: pl.DataFrame, b: pl.DataFrame, mode: str = "fg",
+                             guidance: float = 1.0, n_boot: int = 2000, seed: int = 0) -> dict:
+    """Difference of S among decided trials, checkpoint ``b`` minus ``a``: the mean over the
+    ID pairs defined in both of S_decided(b) - S_decided(a), each over the scenes both ran
+    (one ``mode`` / ``guidance``). Interval: per task, the shared scene seeds are resampled
+    once for both checkpoints (paired cluster bootstrap, seeded); 95% percentile interval of
+    the mean difference and the share of resamples <= 0. Pairs undefined in either
+    checkpoint are listed in ``excluded`` with the reason; none left gives ``None``."""
+    ta, tb = _id_pairs(a, mode, guidance), _id_pairs(b, mode, guidance)
+    out = {"diff": None, "lo": None, "hi": None, "p_le_0": None, "pairs": 0, "scenes": 0,
+           "excluded": [], "reason": None}
+    diffs, boots = [], []
+    for task in sorted(set(ta["task"].to_list()) & set(tb["task"].to_list())):
+        pa, pb = (t.filter(pl.col("task") == task) for t in (ta, tb))
+        pair = tuple(pa["pair"][0].split("|"))
+        rng = np.random.default_rng([seed, zlib.crc32(task.encode())])
+        row, boot = _pair_diff_boot(pa, pb, pair, rng, n_boot)
+        out["scenes"] += row["scenes"]
+        if boot is None:
+            out["excluded"].append({"task": task, "reason": row["reason"]})
+            continue
+        diffs.append(row["diff"])
+        boots.append(boot)
+    if not diffs:
+        return out | {"reason": "no pair with decided trials of both variants in both "
+                                "checkpoints"}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        boot = np.nanmean(np.stack(boots), axis=0)
+    lo, hi, undef = _percentile(boot)
+    ok = np.round(boot[~np.isnan(boot)], 12)
+    return out | {"diff": round(float(np.mean(diffs)), 12), "lo": lo, "hi": hi, "pairs": len(diffs),
+                  "p_le_0": float((ok <= 0).mean()) if len(ok) else None,
+                  "undefined_share": undef}
