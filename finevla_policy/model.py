@@ -19,6 +19,7 @@ from torch import nn
 
 from finevla_policy.config import PolicyConfig
 from finevla_policy.heads import TrunkOutput, make_head
+from finevla_policy.trunk import Trunk
 
 
 @dataclass
@@ -177,10 +178,7 @@ class SteerableModel(nn.Module):
         self.type_emb = nn.Parameter(torch.randn(3, d) * 0.02)  # text, obs, query
         self.obs_pos = nn.Parameter(torch.randn(n_obs, d) * 0.02)
         self.queries = nn.Parameter(torch.randn(cfg.chunk_len, d) * 0.02)
-        layer = nn.TransformerEncoderLayer(d, cfg.n_heads, cfg.ff_mult * d, cfg.dropout,
-                                           activation="gelu", batch_first=True,
-                                           norm_first=True)
-        self.trunk = nn.TransformerEncoder(layer, cfg.n_layers, enable_nested_tensor=False)
+        self.trunk = Trunk(d, cfg.n_heads, cfg.ff_mult * d, cfg.dropout, cfg.n_layers)
         self.norm = nn.LayerNorm(d)
         self.head = make_head(cfg.head, cfg.head_options, d, cfg.chunk_len, cfg.action_dim)
 
@@ -202,10 +200,14 @@ class SteerableModel(nn.Module):
         mask = torch.where(null_at[:, None], first, tmask)
         pooled = torch.where(null_at[:, None], self.null_pooled.expand_as(pooled), pooled)
         obs = self._observation_tokens(batch, pooled)
-        q = self.queries[None].expand(b, -1, -1)
-        seq = torch.cat([t + self.type_emb[0], obs, q + self.type_emb[2]], 1)
-        pad = torch.cat([~mask, mask.new_zeros(b, obs.shape[1] + q.shape[1])], dim=1)
-        out = self.norm(self.trunk(seq, src_key_padding_mask=pad))
+        ctx = torch.cat([t + self.type_emb[0], obs], 1)
+        ctx_pad = torch.cat([~mask, mask.new_zeros(b, obs.shape[1])], dim=1)
+        keep = self.head.uses_context_tokens
+        out_ctx, out_q = self.trunk(ctx, ctx_pad, self.queries + self.type_emb[2], keep)
+        pad = torch.cat([ctx_pad, mask.new_zeros(b, self.cfg.chunk_len)], dim=1)
+        if not keep:
+            return TrunkOutput(None, pad, self.norm(out_q))
+        out = self.norm(torch.cat([out_ctx, out_q], 1))
         return TrunkOutput(out, pad, out[:, -self.cfg.chunk_len:])
 
     def _observation_tokens(self, batch: Batch, pooled: torch.Tensor) -> torch.Tensor:

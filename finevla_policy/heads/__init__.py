@@ -30,14 +30,20 @@ class TrunkOutput:
     pad: Bool[Tensor, "B S"] True on padding; queries: Float[Tensor, "B H d"] the H action
     query outputs (the last H tokens)."""
 
-    tokens: torch.Tensor
+    tokens: torch.Tensor | None
     pad: torch.Tensor
     queries: torch.Tensor
 
 
 class ActionHead(nn.Module):
     """Base class. ``target`` and the returned chunks are normalised actions [B, H, Da];
-    ``valid`` is Bool[Tensor, "B H"] (False beyond the episode end: no loss there)."""
+    ``valid`` is Bool[Tensor, "B H"] (False beyond the episode end: no loss there).
+
+    ``uses_context_tokens``: whether the head reads ``TrunkOutput.tokens`` (every output
+    token). A head that reads only the queries lets the trunk's last layer skip the
+    instruction and observation rows (``tokens`` is then None)."""
+
+    uses_context_tokens: bool = True
 
     def loss(self, trunk: TrunkOutput, target: torch.Tensor, valid: torch.Tensor,
              generator: torch.Generator | None = None) -> torch.Tensor:

@@ -11,6 +11,8 @@ class OFTHead(ActionHead):
     """Each of the H query outputs regresses its own action through a shared MLP; the chunk
     comes out in one pass. Guidance: ``uncond + w (cond - uncond)`` on the chunk."""
 
+    uses_context_tokens = False
+
     def __init__(self, cfg: OFTConfig, d_model: int, chunk_len: int, action_dim: int) -> None:
         super().__init__()
         hidden = cfg.mlp_hidden or 2 * d_model
