@@ -127,9 +127,40 @@ def eval_data(root: Path) -> list[dict[str, Any]]:
         for head_dir in sorted(p for p in d.iterdir()
                                if not p.name.startswith(".") and (p / "summary.json").is_file()):
             s = json.loads((head_dir / "summary.json").read_text())
+            trials = head_dir / "trials.parquet"
             out.append({"ratio": key, "head": head_dir.name, "dir": str(head_dir),
-                        "summary": s})
+                        "summary": with_decided(s, trials),
+                        "trials": str(trials) if trials.is_file() else None})
     return out
+
+
+DECIDED_KEYS = ("S_decided_mean", "S_decided_mean_ci")
+
+
+def with_decided(summary: dict[str, Any], trials: Path) -> dict[str, Any]:
+    """A summary written before S among decided trials had an interval gets it from its
+    ``trials.parquet`` (read only; recomputed with the same statistics, the group's
+    ``S_decided_from`` says so). Anything else in the summary is left as written."""
+    groups = summary.get("groups", [])
+    if all("S_decided_mean_ci" in g for g in groups):
+        return summary
+    if not trials.is_file():
+        return summary
+    from finevla_policy.eval.stats import summarize
+
+    fresh = {(g["mode"], g["guidance"]): g for g in summarize(pl.read_parquet(trials))["groups"]}
+    for g in groups:
+        f = fresh.get((g["mode"], g["guidance"]))
+        if f is None or "S_decided_mean_ci" in g:
+            continue
+        g.update({k: f[k] for k in DECIDED_KEYS}, S_decided_from="trials.parquet")
+        for name, fac in g.get("factors", {}).items():
+            fac["S_decided"] = f["factors"].get(name, {}).get("S_decided")
+        by = {r["task_name"]: r for r in f["tasks"]}
+        for r in g.get("tasks", []):
+            if "steerability_decided" in by.get(r["task_name"], {}):
+                r["steerability_decided"] = by[r["task_name"]]["steerability_decided"]
+    return summary
 
 
 def bench_data(root: Path) -> list[dict[str, Any]] | None:

@@ -33,8 +33,46 @@ def steer_table(evals: list[dict[str, Any]]) -> dict[str, Any]:
                          "avg_id": _pct(g["score_id"]), "avg_all": _pct(g["score_all"]),
                          "follow": _pct(g["follow_factor_mean"]), "S": g["S_mean"],
                          "S_lo": g.get("S_mean_lo"), "S_hi": g.get("S_mean_hi"),
+                         "decided": decided_cell(g.get("S_decided_mean_ci")),
                          "success": g["id"]["success"]})
     return {"tasks": tasks, "rows": rows}
+
+
+def decided_cell(ci: dict | None) -> dict[str, Any]:
+    """S among decided trials for a table cell: mean, interval, pairs, and why it is
+    missing (undefined, or a summary and trials table from before it existed)."""
+    if ci is None:
+        return {"S": None, "lo": None, "hi": None, "note": "not in this summary"}
+    note = ci.get("reason")
+    if note is None and ci.get("excluded"):
+        note = "without " + ", ".join(e["task"] or "?" for e in ci["excluded"])
+    return {"S": ci.get("mean"), "lo": ci.get("lo"), "hi": ci.get("hi"),
+            "pairs": ci.get("pairs"), "note": note}
+
+
+def factor_table(evals: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per-factor steerability: checkpoint x (mode, guidance) rows, one cell per ID factor
+    with the plain S (mean over the factor's pairs) beside S among decided trials with its
+    interval."""
+    from finevla_policy.eval.stats import FACTORS
+
+    present = {f for e in evals for g in e["summary"]["groups"] for f in g.get("factors", {})}
+    factors = [f for f in FACTORS if f in present]
+    rows = []
+    for e in evals:
+        for g in e["summary"]["groups"]:
+            fs = g.get("factors", {})
+            rows.append({"checkpoint": f"{e['ratio']} / {e['head']}", "mode": g["mode"],
+                         "guidance": g["guidance"],
+                         "cells": [None if f not in fs else
+                                   {"S": _num(fs[f].get("S")), "followed": fs[f]["followed"],
+                                    "decided": decided_cell(fs[f].get("S_decided"))}
+                                   for f in factors]})
+    return {"factors": factors, "rows": rows}
+
+
+def _num(x: float | None) -> float | None:
+    return None if x is None or (isinstance(x, float) and math.isnan(x)) else x
 
 
 def _pct(x: float | None) -> float | None:
@@ -74,12 +112,9 @@ def targets(evals: list[dict[str, Any]], head: str) -> list[dict[str, Any]]:
         d = _group(fg, "fg")["follow_factor_mean"] - _group(raw, "fg")["follow_factor_mean"]
         out.append({"target": "FG-only beats raw-only on factor follow rate by >= 30 points",
                     "value": f"{100 * d:+.1f} points", "passed": bool(d >= 0.30)})
+        out += _decided_diff(evals, head)
     if raw and _group(raw, "fg"):
-        g = _group(raw, "fg")
-        lo, hi = g.get("S_mean_lo", math.nan), g.get("S_mean_hi", math.nan)
-        out.append({"target": "S of raw-only is within its interval of 0",
-                    "value": f"S = {g['S_mean']:.2f} [{lo:.2f}, {hi:.2f}]",
-                    "passed": bool(lo <= 0 <= hi)})
+        out += _zero_targets(_group(raw, "fg"))
     mixes = {k: _group(s, "raw") for k, s in by.items() if k not in ("raw_only", "fg_only")}
     mixes = {k: g for k, g in mixes.items() if g is not None}
     if raw and _group(raw, "raw") and mixes:
@@ -89,3 +124,50 @@ def targets(evals: list[dict[str, Any]], head: str) -> list[dict[str, Any]]:
                     "value": f"{best}: {100 * b:.1f}% vs raw-only {100 * r:.1f}%",
                     "passed": bool(b >= r)})
     return out
+
+
+ZERO_TARGET = "S of raw-only is within its interval of 0"
+
+
+def _zero_targets(g: dict) -> list[dict[str, Any]]:
+    """The raw-only zero test twice, said which is which: the plain S over every trial, and
+    S among decided trials (``passed`` None when that one is undefined or not computed)."""
+    lo, hi = g.get("S_mean_lo", math.nan), g.get("S_mean_hi", math.nan)
+    out = [{"target": f"{ZERO_TARGET} (plain S, every trial)", "metric": "S",
+            "value": f"S = {g['S_mean']:.2f} [{lo:.2f}, {hi:.2f}]",
+            "passed": bool(lo <= 0 <= hi)}]
+    d = decided_cell(g.get("S_decided_mean_ci"))
+    if d["lo"] is None:
+        value, passed = f"undefined: {d['note']}", None
+    else:
+        value = f"S_decided = {d['S']:.2f} [{d['lo']:.2f}, {d['hi']:.2f}], {d['pairs']} pairs"
+        value += f" ({d['note']})" if d["note"] else ""
+        passed = bool(d["lo"] <= 0 <= d["hi"])
+    out.append({"target": f"{ZERO_TARGET} (S among decided trials)", "metric": "S_decided",
+                "value": value, "passed": passed})
+    return out
+
+
+def _decided_diff(evals: list[dict[str, Any]], head: str) -> list[dict[str, Any]]:
+    """FG-only minus raw-only in S among decided trials (FG instruction), the paired
+    bootstrap over the scenes both ran: stated beside the follow-rate target, not a target
+    of its own (``passed`` None)."""
+    import polars as pl
+
+    from finevla_policy.eval.stats import paired_bootstrap_decided
+
+    paths = {e["ratio"]: e.get("trials") for e in evals if e["head"] == head}
+    if not (paths.get("fg_only") and paths.get("raw_only")):
+        return []
+    d = paired_bootstrap_decided(pl.read_parquet(paths["raw_only"]),
+                                 pl.read_parquet(paths["fg_only"]), mode="fg")
+    if d["diff"] is None:
+        value = f"undefined: {d['reason']}"
+    else:
+        value = (f"{d['diff']:+.2f} [{d['lo']:.2f}, {d['hi']:.2f}] over {d['pairs']} pairs, "
+                 f"{d['scenes']} shared scenes; P(diff <= 0) = {d['p_le_0']:.2f}")
+        if d["excluded"]:
+            value += " (without " + ", ".join(e["task"] for e in d["excluded"]) + ")"
+    return [{"target": "FG-only minus raw-only in S among decided trials (FG instruction, "
+                       "paired bootstrap over shared scenes; stated, not a target)",
+             "metric": "S_decided", "value": value, "passed": None}]

@@ -70,6 +70,11 @@ def _curve_points(evals: list[dict[str, Any]], head: str, mode: str, what: str):
             continue
         if what == "S":
             y, a, b = g["S_mean"], g.get("S_mean_lo", np.nan), g.get("S_mean_hi", np.nan)
+        elif what == "S_decided":
+            ci = g.get("S_decided_mean_ci") or {}
+            if ci.get("mean") is None:
+                continue  # undefined (no pair decided) or a summary from before it existed
+            y, a, b = ci["mean"], ci["lo"], ci["hi"]
         else:
             r = g["id"]["success"]
             y, a, b = r["rate"], r["lo"], r["hi"]
@@ -80,21 +85,41 @@ def _curve_points(evals: list[dict[str, Any]], head: str, mode: str, what: str):
     return xs, ys, [lo, hi]
 
 
+CURVE_SERIES = (("fg", "success", "success, FG instruction", {"marker": "o"}),
+                ("raw", "success", "success, raw instruction", {"marker": "o"}),
+                ("fg", "S", "S, every trial (FG)", {"marker": "o"}),
+                ("fg", "S_decided", "S among decided trials (FG)",
+                 {"marker": "s", "ls": "--", "dx": 0.12}))
+
+
+def curve_series(evals: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The curve plot's series per head (those with at least one point): label, x (ratio
+    index), y and the [below, above] error bar lengths."""
+    out = []
+    for head in sorted({e["head"] for e in evals}):
+        for mode, what, label, style in CURVE_SERIES:
+            xs, ys, err = _curve_points(evals, head, mode, what)
+            if xs:
+                out.append({"head": head, "what": what, "mode": mode, "label": label,
+                            "style": style, "x": xs, "y": ys, "err": err})
+    return out
+
+
 def curve_figure(evals: list[dict[str, Any]]) -> str | None:
-    """Success (FG and raw instruction) and steerability S against the FG:Raw ratio."""
+    """Success (FG and raw instruction), steerability S and S among decided trials (offset
+    a little to the right, dashed) against the FG:Raw ratio, each with its 95% interval."""
     heads = sorted({e["head"] for e in evals})
     if not heads:
         return None
     plt = _plt()
     fig, axes = plt.subplots(1, len(heads), figsize=(4.6 * len(heads), 3.2), squeeze=False)
+    series = curve_series(evals)
     for ax, head in zip(axes[0], heads):
-        for mode, what, label in (("fg", "success", "success, FG instruction"),
-                                  ("raw", "success", "success, raw instruction"),
-                                  ("fg", "S", "steerability S (FG)")):
-            xs, ys, err = _curve_points(evals, head, mode, what)
-            if xs:
-                ax.errorbar(xs, ys, yerr=np.abs(np.nan_to_num(err)), marker="o", capsize=3,
-                            label=label)
+        for c in (c for c in series if c["head"] == head):
+            st = dict(c["style"])  # the series table stays as it is for the next head
+            ax.errorbar(np.asarray(c["x"]) + st.pop("dx", 0.0), c["y"],
+                        yerr=np.clip(np.nan_to_num(c["err"]), 0, None), capsize=3,
+                        label=c["label"], **st)  # a percentile interval may sit off its point
         ax.set_xticks(range(len(RATIO_KEYS)), RATIO_KEYS, fontsize=8)
         ax.set_ylim(-1.05, 1.05)
         ax.axhline(0, color="grey", lw=0.5)

@@ -10,8 +10,12 @@ import numpy as np
 import polars as pl
 import pytest
 
-from finevla_policy.eval.stats import (paired_bootstrap_decided, steerability,
-                                       steerability_decided, summarize)
+from finevla_policy.eval.stats import (
+    paired_bootstrap_decided,
+    steerability,
+    steerability_decided,
+    summarize,
+)
 
 PAIR = ("red", "blue")
 READ = {"red": "red_cube", "blue": "blue_cube", None: "None"}

@@ -62,13 +62,16 @@ def _trials(follow_p: float, success_p: float, rng, episodes: int = 6) -> pl.Dat
                     p = follow_p if mode == "fg" else 0.5
                     f = bool(rng.uniform() < p)
                     ok = f and bool(rng.uniform() < success_p)
+                    # what the detector read: the asked variant, the other one, or nothing
+                    other = pair[1 - pair.index(v)]
+                    reading = v if f else (other if rng.uniform() < 0.5 else "None")
                     rows.append({"trial_id": f"{task}/{v}/{e}/{mode}/g1", "task": task,
                                  "task_name": name, "variant": v, "factor": factor,
                                  "ood": False, "episode": e, "scene_seed": e, "mode": mode,
                                  "guidance": 1.0, "instruction": v, "pair": "|".join(pair),
                                  "steps": 50, "seconds": 1.0, "success_end": ok,
                                  "success_once": ok, "credit": 1.0 if ok else 0.5 * f,
-                                 "critical_done": f, "followed": f, "reading": "",
+                                 "critical_done": f, "followed": f, "reading": reading,
                                  "subgoals": "[]", "policy_seconds": 0.1, "env_seconds": 0.9,
                                  "error": ""})
     return pl.DataFrame(rows)

@@ -53,6 +53,11 @@ def test_report_renders_in_chromium(tmp_path):
             broken = page.evaluate("() => [...document.images].filter(i => !i.complete || "
                                    "i.naturalWidth === 0).map(i => i.alt)")
             cells = page.locator("section#steerability table.steer tr").count()
+            head = page.locator("section#steerability table.steer tr").first.inner_text()
+            decided = page.locator("table.steer td.decided").all_inner_texts()
+            per_factor = page.locator("section#steerability table.factors tr").count()
+            metrics = page.locator("section#mixtures tr[data-metric]").evaluate_all(
+                "rows => rows.map(r => r.dataset.metric)")
             ARTIFACTS.mkdir(exist_ok=True)
             page.screenshot(path=str(ARTIFACTS / "report.png"), full_page=True)
             browser.close()
@@ -61,4 +66,9 @@ def test_report_renders_in_chromium(tmp_path):
     assert not problems, problems
     assert n_img >= 10 and not broken, broken
     assert cells == 13  # header + 3 ratios x 2 heads x 2 instruction modes
+    # S among decided trials beside plain S, with an interval, in both tables and the targets
+    assert "S [95%]" in head and "S decided [95%]" in head
+    assert len(decided) == 12 and all("[" in c and "," in c for c in decided), decided
+    assert per_factor == 13
+    assert metrics.count("S") == 2 and metrics.count("S_decided") == 4  # 2 heads x (zero, diff)
     assert all(u.startswith(("http://127.0.0.1:", "data:")) for u in requests)

@@ -5,11 +5,13 @@ from __future__ import annotations
 
 import json
 
+import polars as pl
 from report_fixture import build_data_root
 
-from finevla_pipeline.report import findings
+from finevla_pipeline.report import findings, plots
 from finevla_pipeline.report.collect import collect
 from finevla_pipeline.report.render import write_report
+from finevla_policy.eval.stats import summarize
 
 
 def test_collect_and_write_every_section(tmp_path):
@@ -30,6 +32,48 @@ def test_collect_and_write_every_section(tmp_path):
     assert "http://" not in html and "https://" not in html  # nothing to fetch
     rep = json.loads(paths["json"].read_text())
     assert len(rep["table"]["rows"]) == 12 and rep["table"]["tasks"] == ["color", "rotate"]
+    # S among decided trials beside the plain S: the steerability table, the per-factor
+    # table, the curve and both forms of the raw-only zero target
+    assert "S decided [95%]" in html and "Steerability per factor" in html
+    for row in rep["table"]["rows"]:
+        d = row["decided"]
+        assert d["lo"] <= d["hi"] and d["S"] is not None and row["S"] is not None
+    ft = rep["factor_table"]
+    assert ft["factors"] == ["colour", "rotation"] and len(ft["rows"]) == 12
+    assert all(c["decided"]["lo"] is not None for r in ft["rows"] for c in r["cells"])
+    metrics = {h: [t.get("metric") for t in rep["targets"] if t["head"] == h]
+               for h in ("oft", "flow")}
+    assert all(m.count("S") == 1 and m.count("S_decided") == 2 for m in metrics.values())
+    diff = [t for t in rep["targets"] if t["target"].startswith("FG-only minus raw-only")]
+    assert len(diff) == 2 and all(t["passed"] is None and "[" in t["value"] for t in diff)
+    series = plots.curve_series(r["evaluations"])
+    dec = [c for c in series if c["what"] == "S_decided"]
+    assert {c["head"] for c in dec} == {"oft", "flow"} and all(len(c["x"]) == 3 for c in dec)
+    assert all(min(c["err"][0]) >= 0 for c in dec)  # bars from the interval around the mean
+
+
+def test_old_summary_gets_decided_stats_from_its_trials_or_says_missing(tmp_path):
+    root = build_data_root(tmp_path / "data")
+    for path in (root / "eval").glob("*/*/summary.json"):
+        s = json.loads(path.read_text())
+        for g in s["groups"]:  # as a summary written before S_decided had an interval
+            g.pop("S_decided_mean_ci")
+            for f in g["factors"].values():
+                f.pop("S_decided")
+        path.write_text(json.dumps(s))
+    (root / "eval" / "fg_only" / "oft" / "trials.parquet").unlink()
+    ev = {(e["ratio"], e["head"]): e for e in collect(root, ["sim"])["evaluations"]}
+    fresh = summarize(pl.read_parquet(root / "eval" / "raw_only" / "oft" / "trials.parquet"))
+    g, f = ev["raw_only", "oft"]["summary"]["groups"][0], fresh["groups"][0]
+    assert g["S_decided_from"] == "trials.parquet"
+    assert g["S_decided_mean_ci"] == f["S_decided_mean_ci"] and g["S_mean"] == f["S_mean"]
+    gone = ev["fg_only", "oft"]["summary"]["groups"][0]
+    assert "S_decided_mean_ci" not in gone and ev["fg_only", "oft"]["trials"] is None
+    table = findings.steer_table(list(ev.values()))
+    cell = next(r["decided"] for r in table["rows"] if r["checkpoint"] == "fg_only / oft")
+    assert cell["lo"] is None and cell["note"] == "not in this summary"
+    html = write_report(collect(root, ["sim"]), tmp_path / "report")["html"].read_text()
+    assert 'title="not in this summary">n/a' in html
 
 
 def test_missing_stages_are_reported_not_fatal(tmp_path):
@@ -39,13 +83,22 @@ def test_missing_stages_are_reported_not_fatal(tmp_path):
     assert "No benchmark scores materialized" in html
 
 
-def _evals(scores: dict[str, float], follow: dict[str, float], s: dict[str, tuple]):
+PLAIN = "S of raw-only is within its interval of 0 (plain S, every trial)"
+DECIDED = "S of raw-only is within its interval of 0 (S among decided trials)"
+
+
+def _evals(scores: dict[str, float], follow: dict[str, float], s: dict[str, tuple],
+           decided: dict[str, tuple] | None = None):
     out = []
     for k, score in scores.items():
         rate = {"k": 5, "n": 10, "rate": 0.5, "lo": 0.2, "hi": 0.8}
         g = {"mode": "fg", "guidance": 1.0, "score_id": score, "follow_factor_mean": follow[k],
              "S_mean": s[k][0], "S_mean_lo": s[k][1], "S_mean_hi": s[k][2],
              "id": {"success": rate}, "tasks": []}
+        if decided and k in decided:
+            m, lo, hi = decided[k]
+            g["S_decided_mean_ci"] = {"mean": m, "lo": lo, "hi": hi, "pairs": 2, "excluded": [],
+                                      "reason": None if lo is not None else "no pair decided"}
         raw = {**g, "mode": "raw", "id": {"success": {**rate, "rate": score / 2}}}
         out.append({"ratio": k, "head": "oft", "summary": {"groups": [g, raw]}})
     return out
@@ -55,11 +108,18 @@ def test_curve_shape_and_targets():
     ev = _evals({"raw_only": 0.4, "1:2": 0.7, "fg_only": 0.5},
                 {"raw_only": 0.5, "1:2": 0.9, "fg_only": 0.85},
                 {"raw_only": (0.02, -0.1, 0.15), "1:2": (0.8, 0.6, 0.9),
-                 "fg_only": (0.7, 0.5, 0.8)})
+                 "fg_only": (0.7, 0.5, 0.8)}, decided={"raw_only": (0.4, 0.1, 0.7)})
     assert "inverted U" in findings.curve_shape(ev, "oft")
     t = {x["target"]: x for x in findings.targets(ev, "oft")}
     assert t["FG-only beats raw-only on factor follow rate by >= 30 points"]["passed"]
-    assert t["S of raw-only is within its interval of 0"]["passed"]
+    assert t[PLAIN]["passed"] and t[PLAIN]["metric"] == "S"
+    assert t[DECIDED]["passed"] is False and t[DECIDED]["metric"] == "S_decided"
+    assert t[DECIDED]["value"] == "S_decided = 0.40 [0.10, 0.70], 2 pairs"
+    for dec, want in (((0.0, -0.2, 0.0), True), ((None, None, None), None)):
+        one = _evals({"raw_only": 0.4}, {"raw_only": 0.5}, {"raw_only": (0.3, 0.1, 0.5)},
+                     decided={"raw_only": dec})
+        z = {x["target"]: x for x in findings.targets(one, "oft")}
+        assert not z[PLAIN]["passed"] and z[DECIDED]["passed"] is want
     assert t["best mixture's raw-instruction success >= raw-only's"]["passed"]
     flat = _evals({"raw_only": 0.4, "1:2": 0.5, "fg_only": 0.6},
                   {"raw_only": 0.5, "1:2": 0.6, "fg_only": 0.6},
@@ -68,4 +128,5 @@ def test_curve_shape_and_targets():
     assert "no inverted U" in findings.curve_shape(flat, "oft")
     t = {x["target"]: x for x in findings.targets(flat, "oft")}
     assert not t["FG-only beats raw-only on factor follow rate by >= 30 points"]["passed"]
-    assert not t["S of raw-only is within its interval of 0"]["passed"]
+    assert not t[PLAIN]["passed"]
+    assert t[DECIDED]["passed"] is None and "not in this summary" in t[DECIDED]["value"]
