@@ -16,6 +16,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import polars as pl
 
+from finevla_policy.eval.scoring import ROTATION_MIN_DEG
+
 Z95 = 1.959963984540054
 FACTORS = ("colour", "approach", "rotation", "pose", "arm")
 
@@ -72,13 +74,38 @@ def steerability(df: pl.DataFrame, pair: tuple[str, str], rng: np.random.Generat
     return out | {"boot": boot} if keep_boot else out
 
 
+NO_READING = ("", "None", "none", "not lifted")
+
+
+def reads_a_variant(factor: str, reading: str | None, pair: tuple[str, ...] = ()) -> bool:
+    """Whether the factor detector's ``reading`` is the outcome of one of the pair's two
+    variants, i.e. the policy executed *a* variant, right or wrong: a cube lifted (colour),
+    an approach side of the pair (approach), a turn of at least ``ROTATION_MIN_DEG`` either
+    way (rotation: a 3 deg wobble is neither), a pose of the pair after the bar was lifted
+    (pose: ``not lifted`` and ``tilted`` are neither), an arm that moved the cube to a zone
+    (arm). Any other factor: the reading is set."""
+    r = "" if reading is None else str(reading)
+    if r in NO_READING:
+        return False
+    if factor == "rotation":
+        try:
+            return abs(float(r)) >= ROTATION_MIN_DEG
+        except ValueError:
+            return False
+    if factor in ("approach", "pose"):
+        return r in pair
+    if factor == "arm":
+        return all(part not in NO_READING for part in r.split("->"))
+    return True
+
+
 def _decided(df: pl.DataFrame) -> pl.DataFrame:
-    """Trials whose factor detector read something (a lifted cube, an approach side, a
-    rotation, a pose): the policy executed *a* variant, right or wrong."""
-    if "reading" not in df.columns:
+    """The decided trials (:func:`reads_a_variant` of their factor, reading and pair)."""
+    if "reading" not in df.columns or df.height == 0:
         return df.clear()
-    r = pl.col("reading").cast(pl.Utf8)
-    return df.filter(r.is_not_null() & (r != "None") & (r != ""))
+    keep = [reads_a_variant(f, r, tuple((p or "").split("|")))
+            for f, r, p in zip(df["factor"], df["reading"].cast(pl.Utf8), df["pair"])]
+    return df.filter(pl.Series(keep, dtype=pl.Boolean))
 
 
 def _scene_counts(df: pl.DataFrame, pair: tuple[str, str],
@@ -136,8 +163,8 @@ def _percentile(boot: np.ndarray) -> tuple[float | None, float | None, float]:
 
 def steerability_decided(df: pl.DataFrame, pair: tuple[str, str], n_boot: int = 2000,
                          seed: int | list[int] = 0, keep_boot: bool = False) -> dict:
-    """S restricted to decided trials: P(follow A | asked A, decided) + P(follow B | asked B,
-    decided) - 1. The plain S counts every failed trial as "did the other one", so a weak
+    """S restricted to decided trials (:func:`reads_a_variant`): P(follow A | asked A,
+    decided) + P(follow B | asked B, decided) - 1. The plain S counts every failed trial as "did the other one", so a weak
     policy that ignores language scores below 0; this one stays near 0 for it, and is NaN
     when either variant has no decided trial. ``n`` is the number of decided trials.
 

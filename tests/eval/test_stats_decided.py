@@ -12,17 +12,19 @@ import pytest
 
 from finevla_policy.eval.stats import (
     paired_bootstrap_decided,
+    reads_a_variant,
     steerability,
     steerability_decided,
     summarize,
 )
 
 PAIR = ("red", "blue")
+TURN = {"cw": "-88.5", "ccw": "91.0", None: "3.2"}  # what rotation_angle_deg reads
 READ = {"red": "red_cube", "blue": "blue_cube", None: "None"}
 
 
 def _trials(did_a: list, did_b: list, task: str = "FineVLA-Color-v1", pair=PAIR,
-            factor: str = "colour", mode: str = "fg") -> pl.DataFrame:
+            factor: str = "colour", mode: str = "fg", read: dict | None = None) -> pl.DataFrame:
     """One trial per scene and variant; ``did_x[e]`` is the variant the policy executed in
     scene ``e`` when asked ``pair[x]`` (``None``: it failed, the detector read nothing)."""
     rows = []
@@ -35,7 +37,7 @@ def _trials(did_a: list, did_b: list, task: str = "FineVLA-Color-v1", pair=PAIR,
                          "pair": "|".join(pair), "steps": 10, "seconds": 1.0,
                          "success_end": did == v, "success_once": did == v,
                          "credit": float(did == v), "critical_done": did == v,
-                         "followed": did == v, "reading": READ.get(did, str(did)),
+                         "followed": did == v, "reading": (read or READ).get(did, str(did)),
                          "subgoals": "[]", "policy_seconds": 0.1, "env_seconds": 0.9,
                          "error": ""})
     return pl.DataFrame(rows)
@@ -103,7 +105,7 @@ def test_bootstrap_is_seeded_and_resamples_whole_scenes():
 def test_summary_has_intervals_per_pair_factor_and_group():
     steer = _trials(["red", None] * 4, [None, "blue"] * 4)
     blind = _trials(["cw", "ccw"] * 4, ["cw", "ccw"] * 4, task="FineVLA-Rotate-v1",
-                    pair=("cw", "ccw"), factor="rotation")
+                    pair=("cw", "ccw"), factor="rotation", read=TURN)
     dead = _trials([None] * 4, ["placed"] * 4, task="FineVLA-Pose-v1",
                    pair=("upright", "lying"), factor="pose")
     s = summarize(pl.concat([steer, blind, dead]))
@@ -135,3 +137,29 @@ def test_paired_difference_between_checkpoints():
     none = paired_bootstrap_decided(a, _trials([None] * 20, ["blue"] * 20))
     assert none["diff"] is None and "'red'" in none["excluded"][0]["reason"]
     assert paired_bootstrap_decided(a, b, mode="raw")["pairs"] == 0  # only the asked mode
+
+
+def test_decided_means_the_reading_is_one_of_the_pair():
+    yes = [("colour", "blue_cube", PAIR), ("approach", "left", ("top", "left")),
+           ("rotation", "-45.0", ("cw", "ccw")), ("rotation", "120.4", ("cw", "ccw")),
+           ("pose", "lying", ("upright", "lying")), ("arm", "left->left_zone", ("left", "right"))]
+    no = [("colour", "None", PAIR), ("approach", "right", ("top", "left")),
+          ("approach", "None", ("top", "left")), ("rotation", "-44.9", ("cw", "ccw")),
+          ("rotation", "3.2", ("cw", "ccw")), ("pose", "not lifted", ("upright", "lying")),
+          ("pose", "tilted", ("upright", "lying")), ("arm", "left->None", ("left", "right")),
+          ("colour", None, PAIR), ("colour", "", PAIR)]
+    assert all(reads_a_variant(*x) for x in yes)
+    assert not any(reads_a_variant(*x) for x in no)
+
+
+def test_a_policy_that_never_lifts_the_bar_is_undecided_not_minus_1():
+    # pose: the detector reads "not lifted"; rotation: the bar wobbles by a few degrees
+    pose = _trials([None] * 6, [None] * 6, task="FineVLA-Pose-v1", pair=("upright", "lying"),
+                   factor="pose", read={None: "not lifted"})
+    turn = _trials([None] * 6, ["ccw"] * 6, task="FineVLA-Rotate-v1", pair=("cw", "ccw"),
+                   factor="rotation", read=TURN)
+    assert steerability(pose, ("upright", "lying"), np.random.default_rng(0))["S"] == -1.0
+    d = steerability_decided(pose, ("upright", "lying"))
+    assert np.isnan(d["S"]) and d["n"] == 0 and "'upright', 'lying'" in d["reason"]
+    d = steerability_decided(turn, ("cw", "ccw"))
+    assert (d["n_a"], d["n_b"]) == (0, 6) and "'cw'" in d["reason"]

@@ -17,6 +17,8 @@ from finevla_policy.eval.suite import factors_png
 RATIOS = ("raw_only", "1:2", "fg_only")
 TASKS = {"FineVLA-Color-v1": ("color", "colour", ("red", "blue")),
          "FineVLA-Rotate-v1": ("rotate", "rotation", ("cw", "ccw"))}
+# what the factor detectors read (scoring.factor_reading) when a variant, or nothing, was done
+READ = {"red": "red_cube", "blue": "blue_cube", "cw": "-87.5", "ccw": "92.0", None: "None"}
 
 
 def _source_tables(root: Path, source: str = "sim") -> None:
@@ -64,7 +66,7 @@ def _trials(follow_p: float, success_p: float, rng, episodes: int = 6) -> pl.Dat
                     ok = f and bool(rng.uniform() < success_p)
                     # what the detector read: the asked variant, the other one, or nothing
                     other = pair[1 - pair.index(v)]
-                    reading = v if f else (other if rng.uniform() < 0.5 else "None")
+                    reading = READ[v if f else (other if rng.uniform() < 0.5 else None)]
                     rows.append({"trial_id": f"{task}/{v}/{e}/{mode}/g1", "task": task,
                                  "task_name": name, "variant": v, "factor": factor,
                                  "ood": False, "episode": e, "scene_seed": e, "mode": mode,
