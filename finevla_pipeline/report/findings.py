@@ -47,7 +47,7 @@ def decided_cell(ci: dict | None) -> dict[str, Any]:
     if note is None and ci.get("excluded"):
         note = "without " + ", ".join(e["task"] or "?" for e in ci["excluded"])
     return {"S": ci.get("mean"), "lo": ci.get("lo"), "hi": ci.get("hi"),
-            "pairs": ci.get("pairs"), "note": note}
+            "pairs": ci.get("pairs"), "n": ci.get("n"), "note": note}
 
 
 def factor_table(evals: list[dict[str, Any]]) -> dict[str, Any]:
@@ -140,7 +140,7 @@ def _zero_targets(g: dict) -> list[dict[str, Any]]:
     if d["lo"] is None:
         value, passed = f"undefined: {d['note']}", None
     else:
-        value = f"S_decided = {d['S']:.2f} [{d['lo']:.2f}, {d['hi']:.2f}], {d['pairs']} pairs"
+        value = f"S_decided = {d['S']:.2f} [{d['lo']:.2f}, {d['hi']:.2f}], {_n(d['pairs'], 'pair')}"
         value += f" ({d['note']})" if d["note"] else ""
         passed = bool(d["lo"] <= 0 <= d["hi"])
     out.append({"target": f"{ZERO_TARGET} (S among decided trials)", "metric": "S_decided",
@@ -164,10 +164,14 @@ def _decided_diff(evals: list[dict[str, Any]], head: str) -> list[dict[str, Any]
     if d["diff"] is None:
         value = f"undefined: {d['reason']}"
     else:
-        value = (f"{d['diff']:+.2f} [{d['lo']:.2f}, {d['hi']:.2f}] over {d['pairs']} pairs, "
-                 f"{d['scenes']} shared scenes; P(diff <= 0) = {d['p_le_0']:.2f}")
+        value = (f"{d['diff']:+.2f} [{d['lo']:.2f}, {d['hi']:.2f}] over {_n(d['pairs'], 'pair')}"
+                 f", {d['scenes']} shared scenes; P(diff <= 0) = {d['p_le_0']:.2f}")
         if d["excluded"]:
-            value += " (without " + ", ".join(e["task"] for e in d["excluded"]) + ")"
+            value += " (without " + ", ".join(e["task_name"] for e in d["excluded"]) + ")"
     return [{"target": "FG-only minus raw-only in S among decided trials (FG instruction, "
                        "paired bootstrap over shared scenes; stated, not a target)",
              "metric": "S_decided", "value": value, "passed": None}]
+
+
+def _n(k: int, word: str) -> str:
+    return f"{k} {word}{'' if k == 1 else 's'}"

@@ -9,7 +9,6 @@ Trial tables are the frames of :func:`finevla_policy.eval.runner.trials_frame`.
 from __future__ import annotations
 
 import math
-import warnings
 import zlib
 from dataclasses import asdict, dataclass
 
@@ -152,13 +151,25 @@ def _undecided_reason(c: np.ndarray, pair: tuple[str, str]) -> str | None:
             f"({len(c)} scenes; the factor detector read nothing)") if miss else None
 
 
-def _percentile(boot: np.ndarray) -> tuple[float | None, float | None, float]:
-    """95% percentile interval over the defined resamples, and the share left undefined."""
+def _redraw_undefined(boot: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Resamples where S is undefined (a variant drew no decided trial) are replaced by draws
+    from the defined ones: the bootstrap conditioned on S being defined (rejection sampling
+    without the loop), so a mean over pairs always averages the same pairs. All undefined:
+    returned as is."""
+    bad = np.isnan(boot)
+    if bad.any() and not bad.all():
+        boot = boot.copy()
+        boot[bad] = rng.choice(boot[~bad], size=int(bad.sum()))
+    return boot
+
+
+def _percentile(boot: np.ndarray) -> tuple[float | None, float | None]:
+    """95% percentile interval over the defined resamples (None, None when there is none)."""
     ok = np.round(boot[~np.isnan(boot)], 12)  # a mean over pairs adds rounding again
     if not len(ok):
-        return None, None, 1.0
+        return None, None
     lo, hi = np.quantile(ok, [0.025, 0.975])
-    return float(lo), float(hi), float(1 - len(ok) / len(boot))
+    return float(lo), float(hi)
 
 
 def steerability_decided(df: pl.DataFrame, pair: tuple[str, str], n_boot: int = 2000,
@@ -170,9 +181,10 @@ def steerability_decided(df: pl.DataFrame, pair: tuple[str, str], n_boot: int = 
 
     Interval (``lo``, ``hi``): a cluster bootstrap over the pair's scenes (``n_boot``
     resamples of the shared scene seeds with replacement, S recomputed from the decided
-    trials of the drawn scenes; seeded, so deterministic), the 95% percentile interval over
-    the resamples where both variants have a decided trial (``undefined_share`` is the share
-    of resamples where one has none). ``None`` with a ``reason`` when S itself is undefined."""
+    trials of the drawn scenes; seeded, so deterministic), the 95% percentile interval of S
+    conditioned on being defined (``undefined_share``: the share of resamples where a
+    variant drew no decided trial, redrawn from the defined ones). ``None`` with a
+    ``reason`` when S itself is undefined."""
     scenes, c = _scene_counts(df, pair)
     tot = c.sum(axis=0)
     n = int(tot[1] + tot[3])
@@ -182,8 +194,11 @@ def steerability_decided(df: pl.DataFrame, pair: tuple[str, str], n_boot: int = 
            "undefined_share": None}
     boot = np.full(n_boot, np.nan)
     if reason is None:
-        boot = _s_from_counts(_boot_counts(c, np.random.default_rng(seed), n_boot))
-        lo, hi, undef = _percentile(boot)
+        rng = np.random.default_rng(seed)
+        boot = _s_from_counts(_boot_counts(c, rng, n_boot))
+        undef = float(np.isnan(boot).mean())
+        boot = _redraw_undefined(boot, rng)
+        lo, hi = _percentile(boot)
         out |= {"S": float(_s_from_counts(tot)), "lo": lo, "hi": hi, "undefined_share": undef}
     return out | {"boot": boot} if keep_boot else out
 
@@ -191,22 +206,20 @@ def steerability_decided(df: pl.DataFrame, pair: tuple[str, str], n_boot: int = 
 def decided_mean(rows: list[dict]) -> dict:
     """Mean S among decided trials over pairs (the ``steerability_decided`` dicts, each kept
     with its ``boot``), with a 95% interval from the per-pair resamples (pairs resampled
-    independently, the mean over the pairs a resample defines). Pairs whose S is undefined
-    are left out and listed with their reason; no pair defined gives ``None``."""
+    independently, each conditioned on being defined, so every resample averages the same
+    pairs); ``n``: their decided trials. Pairs whose S is undefined are left out and listed
+    with their reason; no pair defined gives ``None``."""
     ok = [r for r in rows if r["reason"] is None]
     excluded = [{"task": r.get("task"), "reason": r["reason"]} for r in rows
                 if r["reason"] is not None]
-    out = {"mean": None, "lo": None, "hi": None, "pairs": len(ok), "excluded": excluded,
-           "reason": None}
+    out = {"mean": None, "lo": None, "hi": None, "pairs": len(ok), "n": 0,
+           "excluded": excluded, "reason": None}
     if not ok:
         out["reason"] = "no pair with decided trials of both variants" if rows else "no pairs"
         return out
-    with warnings.catch_warnings():  # a resample where no pair is defined: NaN, dropped
-        warnings.simplefilter("ignore", RuntimeWarning)
-        boot = np.nanmean(np.stack([r["boot"] for r in ok]), axis=0)
-    lo, hi, undef = _percentile(boot)
+    lo, hi = _percentile(np.mean(np.stack([r["boot"] for r in ok]), axis=0))
     return out | {"mean": round(float(np.mean([r["S"] for r in ok])), 12), "lo": lo, "hi": hi,
-                  "undefined_share": undef}
+                  "n": int(sum(r["n"] for r in ok))}
 
 
 def _group_stats(g: pl.DataFrame) -> dict:
@@ -348,7 +361,9 @@ def _pair_diff_boot(ta: pl.DataFrame, tb: pl.DataFrame, pair: tuple[str, str], r
         return row, None
     row["diff"] = float(_s_from_counts(cb.sum(axis=0)) - _s_from_counts(ca.sum(axis=0)))
     idx = rng.integers(0, len(scenes), size=(n_boot, len(scenes)))
-    return row, _s_from_counts(cb[idx].sum(axis=1)) - _s_from_counts(ca[idx].sum(axis=1))
+    boot = _s_from_counts(cb[idx].sum(axis=1)) - _s_from_counts(ca[idx].sum(axis=1))
+    row["undefined_share"] = float(np.isnan(boot).mean())
+    return row, _redraw_undefined(boot, rng)
 
 
 def paired_bootstrap_decided(a: pl.DataFrame, b: pl.DataFrame, mode: str = "fg",
@@ -356,8 +371,9 @@ def paired_bootstrap_decided(a: pl.DataFrame, b: pl.DataFrame, mode: str = "fg",
     """Difference of S among decided trials, checkpoint ``b`` minus ``a``: the mean over the
     ID pairs defined in both of S_decided(b) - S_decided(a), each over the scenes both ran
     (one ``mode`` / ``guidance``). Interval: per task, the shared scene seeds are resampled
-    once for both checkpoints (paired cluster bootstrap, seeded); 95% percentile interval of
-    the mean difference and the share of resamples <= 0. Pairs undefined in either
+    once for both checkpoints (paired cluster bootstrap, seeded; a resample where a pair is
+    undefined in either is redrawn from its defined ones); 95% percentile interval of the
+    mean difference and the share of resamples <= 0. Pairs undefined in either
     checkpoint are listed in ``excluded`` with the reason; none left gives ``None``."""
     ta, tb = _id_pairs(a, mode, guidance), _id_pairs(b, mode, guidance)
     out = {"diff": None, "lo": None, "hi": None, "p_le_0": None, "pairs": 0, "scenes": 0,
@@ -369,19 +385,16 @@ def paired_bootstrap_decided(a: pl.DataFrame, b: pl.DataFrame, mode: str = "fg",
         rng = np.random.default_rng([seed, zlib.crc32(task.encode())])
         row, boot = _pair_diff_boot(pa, pb, pair, rng, n_boot)
         out["scenes"] += row["scenes"]
-        if boot is None:
-            out["excluded"].append({"task": task, "reason": row["reason"]})
+        if boot is None or np.isnan(boot).all():
+            out["excluded"].append({"task": task, "task_name": pa["task_name"][0],
+                                    "reason": row["reason"] or "undefined in every resample"})
             continue
         diffs.append(row["diff"])
         boots.append(boot)
     if not diffs:
         return out | {"reason": "no pair with decided trials of both variants in both "
                                 "checkpoints"}
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        boot = np.nanmean(np.stack(boots), axis=0)
-    lo, hi, undef = _percentile(boot)
-    ok = np.round(boot[~np.isnan(boot)], 12)
-    return out | {"diff": round(float(np.mean(diffs)), 12), "lo": lo, "hi": hi, "pairs": len(diffs),
-                  "p_le_0": float((ok <= 0).mean()) if len(ok) else None,
-                  "undefined_share": undef}
+    boot = np.round(np.mean(np.stack(boots), axis=0), 12)
+    lo, hi = _percentile(boot)
+    return out | {"diff": round(float(np.mean(diffs)), 12), "lo": lo, "hi": hi,
+                  "pairs": len(diffs), "p_le_0": float((boot <= 0).mean())}

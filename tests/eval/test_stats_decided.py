@@ -85,7 +85,7 @@ def test_a_variant_with_no_decided_trial_is_undefined_with_the_reason():
 def test_bootstrap_is_seeded_and_resamples_whole_scenes():
     rng = np.random.default_rng(7)
     did_a = rng.choice(["red", "blue", None], size=12, p=[0.6, 0.2, 0.2]).tolist()
-    did_b = rng.choice(["red", "blue", None], size=12, p=[0.3, 0.5, 0.2]).tolist()
+    did_b = ["blue", "red"] + [None] * 10  # asked blue, decided in 2 scenes of 12
     t = _trials(did_a, did_b)
     one = steerability_decided(t, PAIR, n_boot=300, seed=5, keep_boot=True)
     two = steerability_decided(t, PAIR, n_boot=300, seed=5, keep_boot=True)
@@ -94,12 +94,20 @@ def test_bootstrap_is_seeded_and_resamples_whole_scenes():
     assert not np.array_equal(one["boot"], other["boot"], equal_nan=True)
     # the same resamples drawn by hand: scenes with replacement, S from their decided trials
     idx = np.random.default_rng(5).integers(0, 12, size=(300, 12))
-    for b, draw in zip(one["boot"][:40], idx[:40]):
+    refs = []
+    for draw in idx[:60]:
         part = pl.concat([t.filter(pl.col("episode") == int(e)) for e in draw])
-        ref = steerability_decided(part, PAIR, n_boot=1)["S"]
-        assert (np.isnan(b) and np.isnan(ref)) or b == pytest.approx(ref)
-    ok = one["boot"][~np.isnan(one["boot"])]
-    assert (one["lo"], one["hi"]) == pytest.approx(tuple(np.quantile(ok, [0.025, 0.975])))
+        refs.append(steerability_decided(part, PAIR, n_boot=1)["S"])
+    refs = np.array(refs)
+    defined = ~np.isnan(refs)
+    assert 0 < (~defined).sum() and one["undefined_share"] > 0  # some draws miss a variant
+    assert one["boot"][:60][defined] == pytest.approx(refs[defined])
+    # ... and those are redrawn from the defined resamples (S conditioned on being defined)
+    assert not np.isnan(one["boot"]).any()
+    for v in one["boot"][:60][~defined]:  # a copy of a defined resample: it occurs twice+
+        assert (one["boot"] == v).sum() >= 2
+    assert (one["lo"], one["hi"]) == pytest.approx(
+        tuple(np.quantile(one["boot"], [0.025, 0.975])))
 
 
 def test_summary_has_intervals_per_pair_factor_and_group():
@@ -163,3 +171,16 @@ def test_a_policy_that_never_lifts_the_bar_is_undecided_not_minus_1():
     assert np.isnan(d["S"]) and d["n"] == 0 and "'upright', 'lying'" in d["reason"]
     d = steerability_decided(turn, ("cw", "ccw"))
     assert (d["n_a"], d["n_b"]) == (0, 6) and "'cw'" in d["reason"]
+
+
+def test_the_mean_over_pairs_averages_the_same_pairs_in_every_resample():
+    # colour: follows when it acts, but the blue variant is decided in 1 scene of 6, so a
+    # third of the resamples draw no decided blue trial; rotation: blind, exactly 0
+    rare = _trials(["red"] * 6, ["blue"] + [None] * 5)
+    blind = _trials(["cw", "ccw"] * 3, ["cw", "ccw"] * 3, task="FineVLA-Rotate-v1",
+                    pair=("cw", "ccw"), factor="rotation", read=TURN)
+    (g,) = summarize(pl.concat([rare, blind]))["groups"]
+    rows = {r["task_name"]: r["steerability_decided"] for r in g["tasks"]}
+    assert rows["color"]["undefined_share"] == pytest.approx((5 / 6) ** 6, abs=0.05)
+    ci = g["S_decided_mean_ci"]
+    assert ci["mean"] == 0.5 and ci["lo"] == 0.5 == ci["hi"]  # never a mean of rotation alone
