@@ -112,7 +112,7 @@ def curve_figure(evals: list[dict[str, Any]]) -> str | None:
     if not heads:
         return None
     plt = _plt()
-    fig, axes = plt.subplots(1, len(heads), figsize=(4.6 * len(heads), 3.2), squeeze=False)
+    fig, axes = plt.subplots(1, len(heads), figsize=(max(7.0, 4.6 * len(heads)), 3.6), squeeze=False)
     series = curve_series(evals)
     for ax, head in zip(axes[0], heads):
         for c in (c for c in series if c["head"] == head):
@@ -125,8 +125,9 @@ def curve_figure(evals: list[dict[str, Any]]) -> str | None:
         ax.axhline(0, color="grey", lw=0.5)
         ax.set_title(f"head: {head}", fontsize=10)
         ax.set_xlabel("FG:Raw")
-    axes[0][0].legend(fontsize=7, loc="lower right")
-    fig.tight_layout()
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=7, loc="lower center", ncols=4)  # below, off the data
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
     return _fig_uri(fig)
 
 
