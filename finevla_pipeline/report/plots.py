@@ -112,7 +112,8 @@ def curve_figure(evals: list[dict[str, Any]]) -> str | None:
     if not heads:
         return None
     plt = _plt()
-    fig, axes = plt.subplots(1, len(heads), figsize=(max(7.0, 4.6 * len(heads)), 3.6), squeeze=False)
+    fig, axes = plt.subplots(1, len(heads), figsize=(max(7.0, 4.6 * len(heads)), 3.6),
+                             squeeze=False)
     series = curve_series(evals)
     for ax, head in zip(axes[0], heads):
         for c in (c for c in series if c["head"] == head):

@@ -148,7 +148,7 @@ def _undecided_reason(c: np.ndarray, pair: tuple[str, str]) -> str | None:
     tot = c.sum(axis=0)
     miss = [v for v, n in zip(pair, (tot[1], tot[3])) if n == 0]
     return (f"no decided trial for variant {', '.join(repr(v) for v in miss)} "
-            f"({len(c)} scenes; the factor detector read nothing)") if miss else None
+            f"({len(c)} scenes; no reading was an outcome of either variant)") if miss else None
 
 
 def _redraw_undefined(boot: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -175,9 +175,10 @@ def _percentile(boot: np.ndarray) -> tuple[float | None, float | None]:
 def steerability_decided(df: pl.DataFrame, pair: tuple[str, str], n_boot: int = 2000,
                          seed: int | list[int] = 0, keep_boot: bool = False) -> dict:
     """S restricted to decided trials (:func:`reads_a_variant`): P(follow A | asked A,
-    decided) + P(follow B | asked B, decided) - 1. The plain S counts every failed trial as "did the other one", so a weak
-    policy that ignores language scores below 0; this one stays near 0 for it, and is NaN
-    when either variant has no decided trial. ``n`` is the number of decided trials.
+    decided) + P(follow B | asked B, decided) - 1. The plain S counts every failed trial as
+    "did the other one", so a weak policy that ignores language scores below 0; this one
+    stays near 0 for it, and is NaN when either variant has no decided trial. ``n`` is the
+    number of decided trials.
 
     Interval (``lo``, ``hi``): a cluster bootstrap over the pair's scenes (``n_boot``
     resamples of the shared scene seeds with replacement, S recomputed from the decided
