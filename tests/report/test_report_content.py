@@ -130,3 +130,21 @@ def test_curve_shape_and_targets():
     assert not t["FG-only beats raw-only on factor follow rate by >= 30 points"]["passed"]
     assert not t[PLAIN]["passed"]
     assert t[DECIDED]["passed"] is None and "not in this summary" in t[DECIDED]["value"]
+
+
+def test_nothing_decided_is_said_not_drawn(tmp_path):
+    # a policy that never does either variant (the smoke chain's 30-step models): every
+    # S_decided is undefined; the report says why instead of drawing or passing anything
+    root = build_data_root(tmp_path / "data")
+    for d in (root / "eval").glob("*/*"):
+        t = pl.read_parquet(d / "trials.parquet").with_columns(pl.lit("None").alias("reading"))
+        t.write_parquet(d / "trials.parquet")
+        s = json.loads((d / "summary.json").read_text())
+        (d / "summary.json").write_text(json.dumps({**s, **summarize(t)}))
+    r = collect(root, ["sim"])
+    rep = json.loads(write_report(r, tmp_path / "report")["json"].read_text())
+    assert all(row["decided"]["lo"] is None and "no pair" in row["decided"]["note"]
+               for row in rep["table"]["rows"])
+    assert not [c for c in plots.curve_series(r["evaluations"]) if c["what"] == "S_decided"]
+    dec = [t for t in rep["targets"] if t.get("metric") == "S_decided"]
+    assert len(dec) == 4 and all(t["passed"] is None and "undefined" in t["value"] for t in dec)
