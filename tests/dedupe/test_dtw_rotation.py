@@ -92,6 +92,44 @@ def test_forms_agree_on_matrices_and_only_the_new_ones_are_exact_on_duplicates()
     assert np.array_equal(M[pa, pb], out["dot"])
 
 
+@pytest.mark.parametrize("arms", [1, 2])
+def test_near_zero_rotations_in_later_rows_are_rechecked(arms: int) -> None:
+    """The row loop does not test each cell for a near-zero rotation: it keeps the row's
+    smallest ``m`` and, where that is under a lane's threshold, computes the row's costs
+    again with the per-cell test. Pairs whose frames differ by rotations from 1e-12 rad to
+    1 rad in every row (other lanes of the same blocks far from zero; frames in- and
+    out-of-step, so the paths leave the diagonal) match the reference within the per-cell
+    bound, with the path length; without the recheck the cells under ~1e-7 rad miss it
+    by orders of magnitude (or are NaN at m <= 0)."""
+    rng = np.random.default_rng(11)
+    cost = FrameCost.eef(n_arms=arms)
+    xs, ys = [], []
+    for k in range(40):
+        T = int(rng.integers(2, 12))
+        x = rng.random((T, cost.dim))
+        y = x.copy() if k % 3 else rng.random((T + int(rng.integers(0, 3)), cost.dim))
+        for s in cost.slices:
+            if s.kind != "eef":
+                continue
+            q = rng.normal(size=(T, 4))
+            q /= np.linalg.norm(q, axis=1, keepdims=True)
+            x[:, s.start + 3:s.start + 7] = q
+            if k % 3:  # near-duplicate rotations, log-uniform angles, sign flips
+                p = _rotate(q, 10.0 ** rng.uniform(-12, 0, T), rng)
+                y[:, s.start + 3:s.start + 7] = p * np.where(rng.random((T, 1)) < .5, -1, 1)
+            else:
+                q2 = rng.normal(size=(len(y), 4))
+                y[:, s.start + 3:s.start + 7] = q2 / np.linalg.norm(q2, axis=1, keepdims=True)
+        xs.append(x)
+        ys.append(y)
+    n = len(xs)
+    d, L = pair_distances(xs + ys, np.arange(n), np.arange(n) + n, cost, threads=1)
+    for k in range(n):
+        d_ref, L_ref = dtw_ref(xs[k], ys[k], cost)
+        assert L[k] == L_ref
+        assert abs(d[k] - d_ref) <= 1e-13 * d_ref + arms * L_ref * ROT_CELL_TOL, (k, d[k], d_ref)
+
+
 def test_zero_quaternions_cost_a_finite_value_and_zero_against_themselves() -> None:
     """All-zero quaternion frames (bad data) must not give NaN: the dot form sends them to
     the chord (m = 0 <= threshold), whose rsqrt seed is floored."""

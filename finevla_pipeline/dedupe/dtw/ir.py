@@ -87,6 +87,20 @@ def _rsqrt_newton(builder, x, vt, xs=None):
     return fma, sq, h, e
 
 
+def _rsqrt14(builder, x, vt):
+    """The ``vrsqrt14pd`` estimate of ``1/√x`` (relative error < 2⁻¹⁴); without AVX-512VL
+    ``1/sqrt(x)`` with the IEEE square root."""
+    n = vt.count
+    if not HAS_RSQRT14:
+        one = ir.Constant(vt, [ir.Constant(ir.DoubleType(), 1.0)] * n)
+        return builder.fdiv(one, _ieee_vsqrt(builder, x, vt))
+    rsq = cgutils.get_or_insert_function(
+        builder.module, ir.FunctionType(vt, [vt, vt, ir.IntType(8)]),
+        f"llvm.x86.avx512.rsqrt14.pd.{64 * n}")
+    zero = ir.Constant(vt, [ir.Constant(ir.DoubleType(), 0.0)] * n)
+    return builder.call(rsq, [x, zero, ir.Constant(ir.IntType(8), 0xFF)])
+
+
 def _floor_tiny(builder, x, vt):
     tiny = ir.Constant(vt, [ir.Constant(ir.DoubleType(), _TINY)] * vt.count)
     return builder.select(builder.fcmp_ordered(">", x, tiny), x, tiny)
@@ -150,12 +164,14 @@ def norm_slot0(terms) -> int:
 
 
 def _emit_cost(builder, terms, dX, dY, dB, xi_v, yo_v, off_v, xcache=None, *, vw=_VW,
-               policy="auto", rotation="dot"):
+               policy="auto", rotation="dot", mins=None):
     """Vector IR of the frame costs of one column's ``LANES`` lanes:
     ``B[off + ln] = Σ_terms term(X[xi + d·W + ln], Y[yo + d·W + ln])`` (fast path: FMAs,
     the arccos weight folded into the polynomial, ``_vsqrt_ir`` for L2 norms,
     ``_vsqrt_lo_ir`` for the arccos radicand). Terms: T_L2, T_MEANABS, T_QUAT (no libm);
-    ``rotation`` picks the T_QUAT form (``_QuatOps``)."""
+    ``rotation`` picks the T_QUAT form (``_QuatOps``). With ``mins`` (the row loop's
+    ``{(k, q): alloca}``) the ``"dot"`` form is not checked per cell: each vector's ``m`` is
+    min-accumulated there for the caller's one test after the loop (``_QuatOps``)."""
     vt = ir.VectorType(ir.DoubleType(), vw)
     mod = builder.module
     fma = cgutils.get_or_insert_function(mod, ir.FunctionType(vt, [vt, vt, vt]),
@@ -201,8 +217,9 @@ def _emit_cost(builder, terms, dX, dY, dB, xi_v, yo_v, off_v, xcache=None, *, vw
             elif kind == T_QUAT:
                 qv = _QuatOps(builder, vt, fma, fabs, lambda d, k=k: ld(dX, xi_v, d, k),
                               lambda d, k=k: ld(dY, yo_v, d, k))
-                c = add(c, *qv.term(st, wt, rotation, norm_slot + n_quat,
-                                    norm_slot + n_quats + n_quat))
+                slots = (norm_slot + n_quat, norm_slot + n_quats + n_quat)
+                acc = None if mins is None else mins.get((k, n_quat))
+                c = add(c, *qv.term(st, wt, rotation, *slots, acc))
                 n_quat += 1
             else:
                 raise ValueError(f"fast DTW cost: unsupported term kind {kind}")
@@ -257,7 +274,7 @@ class _QuatOps:
             dp = b.fmul(ep, ep) if dp is None else b.call(self.fma, [ep, ep, dp])
         return b.select(b.fcmp_ordered("<", dm, dp), dm, dp)
 
-    def term(self, st, wt, rotation, slot, tslot):
+    def term(self, st, wt, rotation, slot, tslot, acc=None):
         """``(P, √·)`` whose product is the term (the caller adds it to the cost)."""
         b = self.b
         if rotation == "legacy":  # the pre-issue-14 instruction sequence, unchanged
@@ -267,16 +284,30 @@ class _QuatOps:
             return self.poly(a, ACOS_COEFFS, 2.0 * wt), _vsqrt_lo_ir(b, b.fsub(one, a), self.vt)
         if rotation == "chord":
             return self.angle(self.chord(st), wt)
-        m, seed = self.dot_m(st, slot, tslot)
-        return (self.poly(m, HALF_CHORD_COEFFS, wt * math.sqrt(2.0)),
-                _vsqrt_lo_ir(b, m, self.vt, seed))
+        if acc is None:
+            m, seed = self.dot_m(st, slot, tslot)
+        else:  # unchecked: the row loop tests the accumulated minimum once, after the loop
+            m = seed = self.dot_raw(st, slot)
+            b.store(b.select(b.fcmp_ordered("<", m, b.load(acc)), m, b.load(acc)), acc)
+        # √m·P(m) as (P/2)·t·(3 − t·r), t = m·r, r ≈ 1/√m: one Newton step, the 1/2 folded
+        # into the polynomial (3 operations after the seed; m = 0 gives t = 0, exactly 0)
+        fma = self.fma
+        r = _rsqrt14(b, seed, self.vt)
+        t = b.fmul(m, r)
+        e = b.call(fma, [b.fneg(t), r, self.splat(3.0)])
+        return (self.poly(m, HALF_CHORD_COEFFS, wt * math.sqrt(0.5)), b.fmul(t, e))
+
+    def dot_raw(self, st, slot):
+        """``m = ‖x‖² + ‖y‖² − 2|x·y|`` from the gathered norms (no near-zero test)."""
+        b = self.b
+        s = b.fadd(self.ldx(slot), self.ldy(slot))
+        return b.call(self.fma, [self.splat(-2.0), b.call(self.fabs, [self.dot(st)]), s])
 
     def dot_m(self, st, slot, tslot):
         """``m`` of the ``"dot"`` form (the exact chord where it is small) and the rsqrt
         seed's argument."""
         b = self.b
-        s = b.fadd(self.ldx(slot), self.ldy(slot))
-        m = b.call(self.fma, [self.splat(-2.0), b.call(self.fabs, [self.dot(st)]), s])
+        m = self.dot_raw(st, slot)
         small = b.fcmp_ordered("<=", m, self.ldx(tslot))
         mask = b.bitcast(small, ir.IntType(self.vt.count))
         pre = b.block
@@ -386,15 +417,14 @@ def make_row_ir(terms: tuple[tuple[int, int, int, float], ...], vw: int = _VW,
                 builder.store(vD, sD)
                 builder.store(vL, sL)
                 left.append((sD, sL, pD, pL))
-            xcache = {}
-            dims = [d for _kind, st, wd, _wt in terms for d in range(st, st + wd)]
+            xcache = _row_x_values(builder, terms, dX, xi_v, vt)
             n_quat = sum(1 for t in terms if t[0] == T_QUAT)
-            dims += ([norm_slot0(terms) + q for q in range(2 * n_quat)] if rotation == "dot"
-                     else [])
-            for d in dims:  # x_{i+1} (and its quaternion norms) is the same for every column
+            mins = {}  # the dot form's smallest m per quaternion term over this row's cells
+            for q in range(n_quat if rotation == "dot" else 0):  # (one register: all vectors)
+                acc = cgutils.alloca_once(builder, vt)
+                builder.store(splat(math.inf), acc)
                 for k in range(0, LANES, vw):
-                    xcache[d, k] = builder.load(
-                        _lane_ptr(builder, dX, xi_v, d * LANES + k, vt), align=8)
+                    mins[k, q] = acc
             with cgutils.for_range(builder, builder.sub(j1_v, j0_v)) as loop:
                 jc = builder.add(loop.index, j0_v)
                 a = builder.mul(jc, ur)
@@ -403,33 +433,74 @@ def make_row_ir(terms: tuple[tuple[int, int, int, float], ...], vw: int = _VW,
                 # next row's cost of column j-1 first: independent work for the core to
                 # overlap with this column's compare/select/add chain
                 _emit_cost(builder, terms, dX, dY, dB, xi_v, yo, builder.add(a, cn_v), xcache,
-                           vw=vw, policy=policy, rotation=rotation)
-                for k in range(nk):
-                    o = k * vw
-                    sD, sL = left[k][:2]
-                    lf, llf = builder.load(sD), builder.load(sL)
-                    dg = builder.load(ptr(builder.add(a, pd_v), o), align=8)
-                    up = builder.load(ptr(builder.add(b, pd_v), o), align=8)
-                    ldg = builder.load(ptr(builder.add(a, pl_v), o), align=8)
-                    lup = builder.load(ptr(builder.add(b, pl_v), o), align=8)
-                    cst = builder.load(ptr(builder.add(a, cc_v), o), align=8)
-                    tdu = builder.fcmp_ordered("<=", dg, up)
-                    t = builder.select(tdu, dg, up)
-                    lt = builder.select(tdu, ldg, lup)
-                    ttl = builder.fcmp_ordered("<=", t, lf)
-                    dn = builder.fadd(cst, builder.select(ttl, t, lf))
-                    ln_ = builder.fadd(builder.select(ttl, lt, llf), splat(1.0))
-                    builder.store(dn, ptr(builder.add(b, cd_v), o), align=8)
-                    builder.store(ln_, ptr(builder.add(b, cl_v), o), align=8)
-                    builder.store(dn, sD)
-                    builder.store(ln_, sL)
+                           vw=vw, policy=policy, rotation=rotation, mins=mins)
+                _emit_step(builder, dB, left, a, b, (pd_v, pl_v, cd_v, cl_v, cc_v), vt)
             for sD, sL, pD, pL in left:  # column j1 - 1: the next tile's edge
                 builder.store(builder.load(sD), pD, align=8)
                 builder.store(builder.load(sL), pL, align=8)
-            return context.get_dummy_value()
+            return _any_small(builder, mins, dX, xi_v, norm_slot0(terms) + n_quat, vt)
 
-        return types.none(X, Y, B, E, xi, eo, j0, j1, dim, pd, pl, cd, cl, cc, cn), codegen
+        return types.boolean(X, Y, B, E, xi, eo, j0, j1, dim, pd, pl, cd, cl, cc, cn), codegen
 
     return row_ir
 
 
+def _emit_step(builder, dB, left, a, b, fields, vt) -> None:
+    """One column of the recursion, all lanes: ``D(i, j) = c(i, j) + min(diag, up, left)``
+    (ties: diagonal, then up, then left) with the left neighbour ``left[k]`` in registers
+    (allocas that mem2reg promotes). The L field counts the path's diagonal steps K, not
+    its length: +1 on the diagonal only, one masked add, where adding 1 to every cell
+    cost an add and a blend more (``lanes._store_finished``: length = rows + cols − K)."""
+    pd, pl, cd, cl, cc = fields
+    vw = vt.count
+    one = ir.Constant(vt, [ir.Constant(ir.DoubleType(), 1.0)] * vw)
+
+    def ld(base, o):
+        return builder.load(_lane_ptr(builder, dB, base, o, vt), align=8)
+
+    for k, (sD, sL, _pD, _pL) in enumerate(left):
+        o = k * vw
+        lf, klf = builder.load(sD), builder.load(sL)
+        dg, up = ld(builder.add(a, pd), o), ld(builder.add(b, pd), o)
+        kdg, kup = ld(builder.add(a, pl), o), ld(builder.add(b, pl), o)
+        tdu = builder.fcmp_ordered("<=", dg, up)
+        t = builder.select(tdu, dg, up)
+        kt = builder.select(tdu, builder.fadd(kdg, one), kup)
+        ttl = builder.fcmp_ordered("<=", t, lf)
+        dn = builder.fadd(ld(builder.add(a, cc), o), builder.select(ttl, t, lf))
+        kn = builder.select(ttl, kt, klf)
+        builder.store(dn, _lane_ptr(builder, dB, builder.add(b, cd), o, vt), align=8)
+        builder.store(kn, _lane_ptr(builder, dB, builder.add(b, cl), o, vt), align=8)
+        builder.store(dn, sD)
+        builder.store(kn, sL)
+
+
+def _row_x_values(builder, terms, dX, xi_v, vt) -> dict:
+    """The x frame values the column loop keeps in registers (loaded once per row): the
+    quaternion dims where the cost has a rotation term, else every dim. The position and
+    gripper x values of an EEF layout are memory operands from X (L1) instead: keeping
+    all 8 dims (16 vectors) plus the norms in registers spilled the quaternion's x values
+    and cost ~10 % of the full cost's speed (docs/dedupe.md, "Speed")."""
+    quat = [d for kind, st, wd, _wt in terms if kind == T_QUAT for d in range(st, st + wd)]
+    dims = quat or [d for _kind, st, wd, _wt in terms for d in range(st, st + wd)]
+    vw = vt.count
+    return {(d, k): builder.load(_lane_ptr(builder, dX, xi_v, d * LANES + k, vt), align=8)
+            for d in dims for k in range(0, LANES, vw)}
+
+
+def _any_small(builder, mins, dX, xi_v, tslot0, vt):
+    """``True`` where the row's smallest ``m`` (over the cells of all its vectors) is at or
+    below the largest of those lanes' fallback thresholds (X slot ``tslot0 + q``,
+    ``lanes._norms``): the row's costs then need the checked form (``templates``: the
+    tile's cost row again with ``cost_vec``). Conservative: a false alarm only costs time."""
+    flag = ir.Constant(ir.IntType(1), 0)
+    for q in sorted({q for _k, q in mins}):
+        th = None
+        for k in sorted(k for k, qq in mins if qq == q):
+            v = builder.load(_lane_ptr(builder, dX, xi_v, (tslot0 + q) * LANES + k, vt),
+                             align=8)
+            th = v if th is None else builder.select(builder.fcmp_ordered(">", v, th), v, th)
+        small = builder.fcmp_ordered("<=", builder.load(mins[0, q]), th)
+        mask = builder.bitcast(small, ir.IntType(vt.count))
+        flag = builder.or_(flag, builder.icmp_unsigned("!=", mask, ir.Constant(mask.type, 0)))
+    return flag

@@ -64,16 +64,6 @@ _FD0, _FL0, _FD1, _FL1, _FC0, _FC1 = (np.uint64(k * LANES) for k in range(_NF))
 
 
 @nb.njit(cache=True, nogil=True)
-def _zeros64(n):
-    """Zeroed float64 buffer whose data starts on a 64-byte (cache-line) boundary: the lane
-    vectors are then whole cache lines (an allocator's 16-byte alignment splits every 512-bit
-    load across two lines, which cost up to 1.7x in the kernels)."""
-    buf = np.zeros(n + 8)
-    o = ((64 - buf.ctypes.data % 64) % 64) // 8
-    return buf[o:o + n]
-
-
-@nb.njit(cache=True, nogil=True)
 def _gather(F, offs, lens, idx, buf, stride, rows):
     """buf[(t*stride + d)*W + lane] = frame t of sequence idx[lane] for t < rows (zero past
     its end), d < F's dims. Frame-major, lanes innermost: each frame's lane vectors are
@@ -132,14 +122,30 @@ def _norms(buf, rows, stride, dim, qst, nlen, top, is_x):
 def _work_buffers(lens, sx, sy):
     """The per-thread work buffers of both kernels: frames ``X`` (one zero row past the
     longest sequence: row n's cost), ``Y``, the column records ``B``, the tile edge ``E``
-    (per row: D and L of the column left of the tile) and the lane index vectors."""
+    (per row: D and L of the column left of the tile) and the lane index vectors.
+
+    X, Y, B and E are carved from one allocation, each starting on a 4 KB page boundary:
+    their relative offsets modulo 4096 then no longer depend on where the allocator put
+    each buffer (with separate allocations the fast kernel's speed varied by up to ~6 %
+    from one process to the next, store/load 4K aliasing between the B records and the
+    Y frames)."""
     maxlen = 1
     for s in range(lens.shape[0]):
         maxlen = max(maxlen, lens[s])
-    X = _zeros64((maxlen + 1) * sx * LANES)
-    Y = _zeros64(maxlen * sy * LANES)
-    B = _zeros64((maxlen + 1) * _NF * LANES)
-    E = _zeros64(maxlen * 2 * LANES)
+    sizes = ((maxlen + 1) * sx * LANES, maxlen * sy * LANES, (maxlen + 1) * _NF * LANES,
+             maxlen * 2 * LANES)
+    total = 0
+    for n in sizes:
+        total += (n + 511) // 512 * 512  # 512 float64 = one page
+    buf = np.zeros(total + 512)
+    o = ((4096 - buf.ctypes.data % 4096) % 4096) // 8
+    X = buf[o:o + sizes[0]]
+    o += (sizes[0] + 511) // 512 * 512
+    Y = buf[o:o + sizes[1]]
+    o += (sizes[1] + 511) // 512 * 512
+    B = buf[o:o + sizes[2]]
+    o += (sizes[2] + 511) // 512 * 512
+    E = buf[o:o + sizes[3]]
     idx = np.full((5, LANES), -1, np.int64)  # row 4: the X sequences now in X
     return X, Y, B, E, idx
 
@@ -178,9 +184,11 @@ def _load_block(F, offs, lens, pa, pb, blk, idx, X, Y, sx, sy, qst):
 
 
 @nb.njit(cache=True, nogil=True)
-def _store_finished(B, i, j0, j1, idx, blk, fd, fl, outD, outL):
+def _store_finished(B, i, j0, j1, idx, blk, fd, fl, outD, outL, diag=False):
     """After row ``i`` of the columns ``j0..j1−1``: the lanes whose pair ends in that row
-    and in those columns store their distance and path length."""
+    and in those columns store their distance and path length. ``diag``: field ``fl``
+    counts the path's diagonal steps K, counting the step from ``(−1, −1)`` (the fast
+    path), so the length of a path ending at ``(T−1, U−1)`` is ``T + U − K``."""
     npairs = outD.shape[0]
     for ln in range(LANES):
         if i == idx[2, ln] - 1 and j0 < idx[3, ln] <= j1:
@@ -188,7 +196,8 @@ def _store_finished(B, i, j0, j1, idx, blk, fd, fl, outD, outL):
             if p < npairs:
                 r = np.uint64(idx[3, ln]) * _UR
                 outD[p] = B[r + fd + np.uint64(ln)]
-                outL[p] = B[r + fl + np.uint64(ln)]
+                k = B[r + fl + np.uint64(ln)]
+                outL[p] = idx[2, ln] + idx[3, ln] - k if diag else k
 
 
 @nb.njit(cache=True, nogil=True)

@@ -149,18 +149,19 @@ def row(X, Y, B, xi, m, dim, pd, pl, cd, cl, cc, cn):
 
 _FAST_DEFS = """\
 @nb.njit(cache=True, nogil=True)
-def cost_tile(X, Y, B, j0, j1, dim, cn):
+def cost_tile(X, Y, B, xi, j0, j1, dim, cn):
     _wide_vectors()
     for j in range(j0, j1):
-        _cost_vec(X, Y, B, _U0, j * dim * _UW, j * _UR + cn)
+        _cost_vec(X, Y, B, xi, j * dim * _UW, j * _UR + cn)
 
 
 @nb.njit(cache=True, nogil=True)
 def row(X, Y, B, E, xi, eo, j0, j1, dim, pd, pl, cd, cl, cc, cn):
     # recursion of row i over the tile's columns fused with the cost of row i+1 there, one
-    # vector-IR column loop; the tile's left edge column comes from and goes back to E
+    # vector-IR column loop; the tile's left edge column comes from and goes back to E.
+    # True: the unchecked dot form met a near-zero rotation in row i+1 (rare; ir._any_small)
     _wide_vectors()
-    _row_ir(X, Y, B, E, xi, eo, j0, j1, dim, pd, pl, cd, cl, cc, cn)
+    return _row_ir(X, Y, B, E, xi, eo, j0, j1, dim, pd, pl, cd, cl, cc, cn)
 
 
 @nb.njit(cache=True, nogil=True)
@@ -184,18 +185,20 @@ def run_blocks(F, offs, lens, pa, pb, b0, b1, outD, outL):
             _init_top(B, j0, j1)
             uj0 = np.uint64(j0)
             uj1 = np.uint64(j1)
-            cost_tile(X, Y, B, uj0, uj1, ustride, _FC0)
+            cost_tile(X, Y, B, _U0, uj0, uj1, ustride, _FC0)
             for i in range(n):
                 xn = np.uint64(i + 1) * usx * _UW
                 eo = np.uint64(2 * i * LANES)
                 if i % 2 == 0:
-                    row(X, Y, B, E, xn, eo, uj0, uj1, ustride, _FD0, _FL0, _FD1, _FL1, _FC0,
-                        _FC1)
-                    _store_finished(B, i, j0, j1, idx, blk, _FD1, _FL1, outD, outL)
+                    if row(X, Y, B, E, xn, eo, uj0, uj1, ustride, _FD0, _FL0, _FD1, _FL1,
+                           _FC0, _FC1):  # row i+1's costs again, near-zero rotations exact
+                        cost_tile(X, Y, B, xn, uj0, uj1, ustride, _FC1)
+                    _store_finished(B, i, j0, j1, idx, blk, _FD1, _FL1, outD, outL, True)
                 else:
-                    row(X, Y, B, E, xn, eo, uj0, uj1, ustride, _FD1, _FL1, _FD0, _FL0, _FC1,
-                        _FC0)
-                    _store_finished(B, i, j0, j1, idx, blk, _FD0, _FL0, outD, outL)
+                    if row(X, Y, B, E, xn, eo, uj0, uj1, ustride, _FD1, _FL1, _FD0, _FL0,
+                           _FC1, _FC0):
+                        cost_tile(X, Y, B, xn, uj0, uj1, ustride, _FC0)
+                    _store_finished(B, i, j0, j1, idx, blk, _FD0, _FL0, outD, outL, True)
 """
 
 
