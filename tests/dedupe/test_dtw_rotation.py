@@ -130,6 +130,34 @@ def test_near_zero_rotations_in_later_rows_are_rechecked(arms: int) -> None:
         assert abs(d[k] - d_ref) <= 1e-13 * d_ref + arms * L_ref * ROT_CELL_TOL, (k, d[k], d_ref)
 
 
+def test_constant_orientations_cost_exactly_nothing_in_every_row() -> None:
+    """Every frame with the same quaternion (a controller that holds the orientation): each
+    cell is near zero, so after the first row the kernel runs the rows in the exact chord
+    form (``templates``: ``row_near``) and the rotation term is exactly 0 everywhere: the
+    distances equal, bit for bit, those with ``w_rot = 0``; other rotations in the same
+    blocks keep their cost."""
+    rng = np.random.default_rng(5)
+    q = np.array([0.1, 0.7, 0.1, 0.7]) / np.linalg.norm([0.1, 0.7, 0.1, 0.7])
+    seqs = []
+    for k in range(24):
+        T = int(rng.integers(20, 90))
+        x = np.hstack([np.cumsum(rng.normal(0, .01, (T, 3)), 0), np.tile(q, (T, 1)),
+                       rng.random((T, 1))])
+        if k % 6 == 5:  # a few sequences that do rotate
+            x[:, 3:7] = _rotate(x[:, 3:7], np.linspace(0, 1, T), rng)
+        seqs.append(x)
+    n = len(seqs)
+    pa, pb = np.triu_indices(n, 1)
+    d, L = pair_distances(seqs, pa, pb, EEF, threads=1)
+    d0, L0 = pair_distances(seqs, pa, pb, EEF.with_weights(1.0, 0.0, 100.0), threads=1)
+    const = (pa % 6 != 5) & (pb % 6 != 5)
+    assert const.sum() == 190 and np.array_equal(d[const], d0[const])
+    assert np.array_equal(L[const], L0[const]) and np.all(d[~const] > d0[~const])
+    for k in np.flatnonzero(~const)[:8]:
+        d_ref, L_ref = dtw_ref(seqs[pa[k]], seqs[pb[k]], EEF)
+        assert L[k] == L_ref and abs(d[k] - d_ref) <= 1e-13 * d_ref + L_ref * ROT_CELL_TOL
+
+
 def test_zero_quaternions_cost_a_finite_value_and_zero_against_themselves() -> None:
     """All-zero quaternion frames (bad data) must not give NaN: the dot form sends them to
     the chord (m = 0 <= threshold), whose rsqrt seed is floored."""

@@ -283,12 +283,15 @@ class _QuatOps:
             a = b.select(b.fcmp_ordered("<", a, one), a, one)
             return self.poly(a, ACOS_COEFFS, 2.0 * wt), _vsqrt_lo_ir(b, b.fsub(one, a), self.vt)
         if rotation == "chord":
-            return self.angle(self.chord(st), wt)
+            m = self.chord(st)
+            if acc is not None:  # the near-zero row form of the dot kernels: tracks m too
+                self.track(m, acc)
+            return self.angle(m, wt)
         if acc is None:
             m, seed = self.dot_m(st, slot, tslot)
         else:  # unchecked: the row loop tests the accumulated minimum once, after the loop
             m = seed = self.dot_raw(st, slot)
-            b.store(b.select(b.fcmp_ordered("<", m, b.load(acc)), m, b.load(acc)), acc)
+            self.track(m, acc)
         # √m·P(m) as (P/2)·t·(3 − t·r), t = m·r, r ≈ 1/√m: one Newton step, the 1/2 folded
         # into the polynomial (3 operations after the seed; m = 0 gives t = 0, exactly 0)
         fma = self.fma
@@ -296,6 +299,11 @@ class _QuatOps:
         t = b.fmul(m, r)
         e = b.call(fma, [b.fneg(t), r, self.splat(3.0)])
         return (self.poly(m, HALF_CHORD_COEFFS, wt * math.sqrt(0.5)), b.fmul(t, e))
+
+    def track(self, m, acc):
+        """``acc = min(acc, m)``, lane-wise (one ``vminpd``)."""
+        b = self.b
+        b.store(b.select(b.fcmp_ordered("<", m, b.load(acc)), m, b.load(acc)), acc)
 
     def dot_raw(self, st, slot):
         """``m = ‖x‖² + ‖y‖² − 2|x·y|`` from the gathered norms (no near-zero test)."""
@@ -377,12 +385,17 @@ def make_cost_vec(terms: tuple[tuple[int, int, int, float], ...], vw: int = _VW,
 
 
 def make_row_ir(terms: tuple[tuple[int, int, int, float], ...], vw: int = _VW,
-                policy: str = "auto", rotation: str = "dot"):
+                policy: str = "auto", rotation: str = "dot", track: bool | None = None):
     """An intrinsic ``row_ir(X, Y, B, xi, m, dim, pd, pl, cd, cl, cc, cn)``: one row of the
     recursion (costs in field ``cc``) fused with the cost row of the next row (into ``cn``,
     ``_emit_cost``), written as an IR loop over the columns whose left neighbour ``D(i, j−1)``,
     ``L(i, j−1)`` stays in vector registers (a numba lane loop reloads it from the store of
-    the previous column: a store-forwarding round trip on the loop-carried chain)."""
+    the previous column: a store-forwarding round trip on the loop-carried chain).
+
+    ``track`` (default: ``rotation == "dot"``; the dot kernels' X frames carry the
+    thresholds) makes it return whether some cell of the next row has a near-zero rotation
+    (``_any_small``); else it returns False."""
+    track = rotation == "dot" if track is None else track
 
     @intrinsic
     def row_ir(typingctx, X, Y, B, E, xi, eo, j0, j1, dim, pd, pl, cd, cl, cc, cn):
@@ -420,7 +433,7 @@ def make_row_ir(terms: tuple[tuple[int, int, int, float], ...], vw: int = _VW,
             xcache = _row_x_values(builder, terms, dX, xi_v, vt)
             n_quat = sum(1 for t in terms if t[0] == T_QUAT)
             mins = {}  # the dot form's smallest m per quaternion term over this row's cells
-            for q in range(n_quat if rotation == "dot" else 0):  # (one register: all vectors)
+            for q in range(n_quat if track else 0):  # (one register for all vectors)
                 acc = cgutils.alloca_once(builder, vt)
                 builder.store(splat(math.inf), acc)
                 for k in range(0, LANES, vw):

@@ -35,6 +35,9 @@ from finevla_pipeline.dedupe.dtw.sqrt import _sqrt
 _QST = np.array({qst!r}, dtype=np.int64)  # quaternion starts: the gather stores |q|^2
 _cost_vec = make_cost_vec({terms!r}, {vw!r}, {policy!r}, {rotation!r}) if {fast!r} else None
 _row_ir = make_row_ir({terms!r}, {vw!r}, {policy!r}, {rotation!r}) if {fast!r} else None
+# rows after a near-zero rotation: the exact chord form (no recheck), still tracking m
+_row_ir_near = (make_row_ir({terms!r}, {vw!r}, {policy!r}, "chord", {rotation!r} == "dot")
+                if {fast!r} else None)
 
 
 {defs}"""
@@ -159,9 +162,16 @@ def cost_tile(X, Y, B, xi, j0, j1, dim, cn):
 def row(X, Y, B, E, xi, eo, j0, j1, dim, pd, pl, cd, cl, cc, cn):
     # recursion of row i over the tile's columns fused with the cost of row i+1 there, one
     # vector-IR column loop; the tile's left edge column comes from and goes back to E.
-    # True: the unchecked dot form met a near-zero rotation in row i+1 (rare; ir._any_small)
+    # True: the unchecked dot form met a near-zero rotation in row i+1 (ir._any_small)
     _wide_vectors()
     return _row_ir(X, Y, B, E, xi, eo, j0, j1, dim, pd, pl, cd, cl, cc, cn)
+
+
+@nb.njit(cache=True, nogil=True)
+def row_near(X, Y, B, E, xi, eo, j0, j1, dim, pd, pl, cd, cl, cc, cn):
+    # as row, the rotation term in the exact chord form (rows after a near-zero rotation)
+    _wide_vectors()
+    return _row_ir_near(X, Y, B, E, xi, eo, j0, j1, dim, pd, pl, cd, cl, cc, cn)
 
 
 @nb.njit(cache=True, nogil=True)
@@ -186,18 +196,27 @@ def run_blocks(F, offs, lens, pa, pb, b0, b1, outD, outL):
             uj0 = np.uint64(j0)
             uj1 = np.uint64(j1)
             cost_tile(X, Y, B, _U0, uj0, uj1, ustride, _FC0)
+            near = False
             for i in range(n):
                 xn = np.uint64(i + 1) * usx * _UW
                 eo = np.uint64(2 * i * LANES)
                 if i % 2 == 0:
-                    if row(X, Y, B, E, xn, eo, uj0, uj1, ustride, _FD0, _FL0, _FD1, _FL1,
-                           _FC0, _FC1):  # row i+1's costs again, near-zero rotations exact
+                    if near:  # after a near-zero rotation: the exact chord form
+                        near = row_near(X, Y, B, E, xn, eo, uj0, uj1, ustride, _FD0, _FL0,
+                                        _FD1, _FL1, _FC0, _FC1)
+                    elif row(X, Y, B, E, xn, eo, uj0, uj1, ustride, _FD0, _FL0, _FD1, _FL1,
+                             _FC0, _FC1):  # row i+1's costs again, near-zero rotations exact
                         cost_tile(X, Y, B, xn, uj0, uj1, ustride, _FC1)
+                        near = True
                     _store_finished(B, i, j0, j1, idx, blk, _FD1, _FL1, outD, outL, True)
                 else:
-                    if row(X, Y, B, E, xn, eo, uj0, uj1, ustride, _FD1, _FL1, _FD0, _FL0,
-                           _FC1, _FC0):
+                    if near:
+                        near = row_near(X, Y, B, E, xn, eo, uj0, uj1, ustride, _FD1, _FL1,
+                                        _FD0, _FL0, _FC1, _FC0)
+                    elif row(X, Y, B, E, xn, eo, uj0, uj1, ustride, _FD1, _FL1, _FD0, _FL0,
+                             _FC1, _FC0):
                         cost_tile(X, Y, B, xn, uj0, uj1, ustride, _FC0)
+                        near = True
                     _store_finished(B, i, j0, j1, idx, blk, _FD0, _FL0, outD, outL, True)
 """
 
