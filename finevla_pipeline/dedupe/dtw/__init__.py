@@ -27,8 +27,11 @@ rad on [0, 1]) instead of libm, which does not vectorize; ``FrameCost(acos="libm
 libm (``4·asin(√(r/2))``, scalar, slower, always the ``"ieee"`` path). Identical and
 sign-flipped quaternions cost exactly 0 in every mode (the half-chord form, ``cost.py``).
 The fast path gets the half chord from the dot product and per-frame norms computed at the
-gather (``‖x‖² + ‖y‖² − 2|x·y|``, exactly 0 on duplicates), with the exact chord on a rarely
-taken branch where that would cancel (``ir._QuatOps``, ``cost.DOT_REL_TOL``).
+gather (``‖x‖² + ‖y‖² − 2|x·y|``, exactly 0 on duplicates); cells where that would cancel
+(rotations under ~3e-6 rad) need the exact chord: the column loop keeps each row's smallest
+value and, where it is under the threshold, the row's costs are computed again with a
+per-cell test, the rows after it in the exact chord form (``ir._QuatOps``,
+``cost.DOT_REL_TOL``).
 
 Layers: ``cost`` (the frame-cost model and its knobs: ``FrameCost.vector_bits``,
 ``FrameCost.l2_sqrt``), ``sqrt`` + ``ir`` (LLVM IR emitters), ``lanes`` (numba helpers and

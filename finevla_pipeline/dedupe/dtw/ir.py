@@ -240,12 +240,17 @@ class _QuatOps:
       ``min(‖y − x‖², ‖y + x‖²)``, unit or not; identical or negated quaternions give
       ``m = 2n − 2n = 0`` exactly. The subtraction cancels: ``m`` is off by up to ~9 ulp of
       ``s = ‖x‖² + ‖y‖²``, which moves the angle by ``w·9u·s/√m``; so where any lane has
-      ``m <= DOT_REL_TOL·s`` (rotations under ~2.8e-6 rad, and every duplicate) the vector
-      takes a rarely-taken branch to the exact chord (angle error then < 1.5e-9 rad above
-      the threshold, none below). The test compares against a per-row register
-      (``lanes._norms``: the bound with the lane's largest ‖y‖², never below
-      ``DOT_REL_TOL·s``); the angle is ``√m·Q(m)`` (``cost.HALF_CHORD_COEFFS``), and only
-      the fallback floors the rsqrt seed's argument (above the threshold ``m > 0``).
+      ``m <= DOT_REL_TOL·s`` (rotations under ~2.8e-6 rad, and every duplicate) that cell
+      needs the exact chord (angle error then < 1.5e-9 rad above the threshold, none
+      below). The threshold is per row and lane (``lanes._norms``: the bound with the
+      lane's largest ‖y‖², never below ``DOT_REL_TOL·s``). Single columns (``cost_vec``)
+      test each vector and branch to the chord; the row loop (``acc`` given) does not test
+      cells: it keeps the row's smallest ``m`` (one ``vminpd`` per vector) and
+      ``_any_small`` tells the caller, after the loop, to compute that row's costs again
+      with ``cost_vec`` (``templates``; the next rows then run in the chord form until a
+      row has no near-zero cell). The angle is ``√m·Q(m)`` (``cost.HALF_CHORD_COEFFS``)
+      with ``√m`` as ``t·(3 − t·r)/2``, ``t = m·r``, the 1/2 in the polynomial; only the
+      checked fallback floors the rsqrt seed's argument (``m = 0`` gives ``t = 0``).
     - ``"chord"``: ``min(‖y − x‖², ‖y + x‖²)`` for every cell (the first issue-14 form).
     - ``"legacy"``: the pre-issue-14 ``2 − 2·min(|x·y|, 1)``, not exactly 0 for identical
       quaternions: only a speed baseline for ``benchmarks/bench_dtw.py --ab``.
