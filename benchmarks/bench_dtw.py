@@ -12,14 +12,15 @@ and reports the fast path's accuracy against the bit-exact path and the polynomi
 against libm's on the same workload. This is a benchmark, not a timed test: on a shared
 machine compare the ratios of one run.
 
-``--ab [REV]`` (issue 14) times, in the same process and interleaved rounds, the fast full
+``--ab [REV] [--case twice|const-half|const]`` (issue 14) times, in the same process and interleaved rounds, the fast full
 quaternion cost of this tree against the kernel at git revision REV (default ``8c0251b^``,
 the last dot-form kernel before the exact-zero rotation term; its single-module
 ``finevla_pipeline/dedupe/dtw.py`` is imported from ``git show`` under another name), plus
 this tree's kernel with the earlier rotation-term forms (``rotation="chord"``, the first
 exact-zero version; ``"legacy"``, the old instruction sequence on today's gather), on one
 thread (CPU time of the thread, robust to other processes' load) and on ``--threads``
-(wall time), and checks the values agree.
+(wall time), and checks the values agree. ``--case`` swaps in a workload where near-zero
+rotations are common (duplicates, held orientations: ``case_workload``).
 """
 
 from __future__ import annotations
@@ -45,6 +46,26 @@ def workload(n: int, seed: int = 0, lo: int = 150, hi: int = 250) -> list[np.nda
         g = (np.arange(T) > rng.integers(T // 4, 3 * T // 4)).astype(float)[:, None]
         out.append(np.ascontiguousarray(np.hstack([p, q, g])))
     return out
+
+
+CASES = ("standard", "twice", "const-half", "const")
+HELD_QUAT = np.array([0.1, 0.7, 0.1, 0.7]) / np.linalg.norm([0.1, 0.7, 0.1, 0.7])
+
+
+def case_workload(case: str, n: int) -> list[np.ndarray]:
+    """The standard workload, or a case where near-zero rotations are common: ``twice`` (the
+    first n/2 sequences, each present twice: duplicates), ``const-half`` / ``const`` (half /
+    all of the sequences hold one quaternion in every frame: every cell between two of them
+    is a zero rotation)."""
+    seqs = workload(n)
+    if case == "twice":
+        seqs = seqs[:n // 2] + [s.copy() for s in seqs[:n - n // 2]]
+    elif case in ("const-half", "const"):
+        for s in seqs[:n if case == "const" else n // 2]:
+            s[:, 3:7] = HELD_QUAT
+    elif case != "standard":
+        raise ValueError(f"--case must be one of {CASES}, got {case!r}")
+    return seqs
 
 
 def best_of(fn, repeat: int) -> tuple[float, object]:
@@ -139,7 +160,7 @@ def ab(a, seqs: list[np.ndarray]) -> int:
         multi, _ = best_of_rounds({**variants(a.threads), **dtai}, a.repeat)
     dt = multi.pop("dtaidistance euclidean")
     base1, basem = one[f"old kernel ({a.ab})"], multi[f"old kernel ({a.ab})"]
-    print(f"A/B: N={n}, {cells / 1e6:.1f} Mcells, best of {a.repeat} interleaved rounds; "
+    print(f"A/B ({a.case}): N={n}, {cells / 1e6:.1f} Mcells, best of {a.repeat} interleaved rounds; "
           f"load average {os.getloadavg()[0]:.2f} at the end")
     print(f"{'kernel':28s} {'1 thread (CPU s)':>17s} {'vs old':>7s} "
           f"{f'{a.threads} threads (wall s)':>19s} {'vs old':>7s} {'vs dtai':>8s}")
@@ -152,7 +173,7 @@ def ab(a, seqs: list[np.ndarray]) -> int:
           f"per frame on duplicates, the new form exactly 0)")
     if a.json:
         with open(a.json, "w") as f:
-            json.dump({"cells": cells, "one_thread_cpu_s": one, "threads": a.threads,
+            json.dump({"case": a.case, "cells": cells, "one_thread_cpu_s": one, "threads": a.threads,
                        "multi_wall_s": multi, "dtaidistance_wall_s": dt, "max_abs_new_vs_old": float(off.max()),
                        "loadavg": os.getloadavg()[0]}, f, indent=2)
     return 0
@@ -168,10 +189,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ab", nargs="?", const=OLD_REV, default=None, metavar="REV",
                     help="A/B of the full quaternion cost against the kernel of git REV "
                          f"(default {OLD_REV})")
+    ap.add_argument("--case", choices=CASES, default="standard",
+                    help="--ab workload: standard, or near-zero rotations common "
+                         "(case_workload)")
     a = ap.parse_args(argv)
     os.environ["OMP_NUM_THREADS"] = str(a.threads)  # dtaidistance's OpenMP (read at first use)
     if a.ab:
-        return ab(a, workload(a.n))
+        return ab(a, case_workload(a.case, a.n))
 
     from dtaidistance import dtw_ndim
 
