@@ -1,7 +1,7 @@
 """Policy training throughput: our data path and trainer vs LeRobot's, same run, same cores.
 
     .venv/bin/python benchmarks/bench_train.py [--dataset DIR] [--state-dataset DIR]
-        [--work /tmp/finevla_bench_train] [--batch-size 64] [--batches 30] [--steps 60]
+        [--work /tmp/finevla_bench_train] [--batch-size 64] [--batches 30] [--steps 150]
         [--workers 2] [--threads 1] [--skip-lerobot-train] [--json out.json]
 
 1. Data path (target >= 10x): samples/s of our loader (in-memory chunk sampler + the
@@ -13,7 +13,10 @@
    of ACT sized to a similar parameter count (d128, 2 encoder / 1 decoder layers, no VAE,
    chunk 16), same batch size, on the state-only twin of the dataset (``--state-dataset``;
    default: the same sim spec without a camera, so ACT does not add a ResNet).
-   LeRobot's figure is batch / (updt_s + data_s) from its last log window.
+   LeRobot's figure is batch / (updt_s + data_s) from its last log window (the last third
+   of the steps, ``--log_freq`` = steps / 3); ours is the same window, steps x batch over
+   the wall time of the last third of the steps (``TrainResult.tail_steps_per_s``). Ours
+   over the whole loop, first steps included, is printed beside it.
 
 3. ``--step-costs``: ms per cpu-preset training step on synthetic batches (batch 64, 44-d
    state, one thread; configurations interleaved, median of 4 x 15 steps): the text width
@@ -139,8 +142,9 @@ def bench_ours_train(dataset: Path, work: Path, batch: int, steps: int) -> dict:
                                        "checkpoint_every": steps})
     res = train_policy(training_set(dataset), work / "ours_oft", p, t, work / "text",
                        progress=False)
-    return {"samples_per_s": res.samples_per_s, "steps_per_s": res.steps_per_s,
-            "params": res.params}
+    # like for like with LeRobot's figure (its last log window): the last third of the steps
+    return {"samples_per_s": res.tail_steps_per_s * batch, "steps_per_s": res.tail_steps_per_s,
+            "samples_per_s_whole_loop": res.samples_per_s, "params": res.params}
 
 
 ACT_ARGS = ["--policy.type=act", "--policy.pretrained_backbone_weights=null",
@@ -278,7 +282,7 @@ def _args():
     p.add_argument("--episodes", type=int, default=3, help="sim episodes per variant")
     p.add_argument("--batch-size", type=int, default=64)
     p.add_argument("--batches", type=int, default=30)
-    p.add_argument("--steps", type=int, default=60)
+    p.add_argument("--steps", type=int, default=150)
     p.add_argument("--workers", type=int, default=2, help="DataLoader workers (LeRobot)")
     p.add_argument("--threads", type=int, default=1,
                    help="torch threads of both trainers (lerobot-train via OMP_NUM_THREADS)")
@@ -326,12 +330,17 @@ def main() -> int:
         ours = [res[k]["samples_per_s"] for k in ("ours_train", "ours_train_after")]
         res["train_ratio"] = float(np.mean(ours)) / res["lerobot_train"]["samples_per_s"]
         res["train_ratio_range"] = [o / res["lerobot_train"]["samples_per_s"] for o in ours]
+        whole = [res[k]["samples_per_s_whole_loop"] for k in ("ours_train", "ours_train_after")]
+        res["train_ratio_whole_loop"] = (float(np.mean(whole))
+                                         / res["lerobot_train"]["samples_per_s"])
         print(f"training: ours cpu preset {np.mean(ours):.0f} samples/s (before/after "
               f"{ours[0]:.0f}/{ours[1]:.0f}) "
               f"({res['ours_train']['params']} params), lerobot-train ACT "
               f"{res['lerobot_train']['samples_per_s']:.0f} samples/s "
               f"({res['lerobot_train']['params']} params) -> {res['train_ratio']:.2f}x "
-              "(target >= 2x)", flush=True)
+              "(target >= 2x; both the last third of the steps); ours over the whole loop "
+              f"incl. the first steps {np.mean(whole):.0f} samples/s -> "
+              f"{res['train_ratio_whole_loop']:.2f}x", flush=True)
     if a.sweep_config:
         res["sweep"] = bench_sweep(a.sweep_config, a.sweep_ratio, a.steps, a.batch_size)
         s = res["sweep"]

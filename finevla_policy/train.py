@@ -38,6 +38,9 @@ class TrainResult:
     seconds: float
     train_episodes: int
     val_episodes: int
+    # steady state: steps/s over the last third of this run's steps (no first-step warm-up;
+    # what LeRobot's log window reports), 0.0 when the run had under 3 steps
+    tail_steps_per_s: float = 0.0
 
 
 @dataclass
@@ -201,10 +204,12 @@ def train_policy(ts: TrainingSet, out_dir: Path | str, pcfg: PolicyConfig, tcfg:
     loop = _resume(out_dir, s, opt, sched, tcfg) if resume else _fresh_loop(tcfg)
     end = min(tcfg.steps, stop_after or tcfg.steps)
     start, t0 = loop.step, time.perf_counter()
+    stamps: list[float] = []
     bar = tqdm(total=end, initial=start, disable=not progress, desc=f"train {pcfg.head}")
     while loop.step < end:
         loss = _step(s, opt, sched, loop, tcfg)
         loop.step += 1
+        stamps.append(time.perf_counter())
         row = {"step": loop.step, "train_loss": loss, "lr": sched.get_last_lr()[0],
                "val_loss": None}
         if s.val is not None and (loop.step % tcfg.val_every == 0 or loop.step == tcfg.steps):
@@ -219,14 +224,23 @@ def train_policy(ts: TrainingSet, out_dir: Path | str, pcfg: PolicyConfig, tcfg:
     bar.close()
     seconds = time.perf_counter() - t0
     _save(out_dir, s, ts, tcfg, loop, opt, sched, final=True)
-    return _result(out_dir, s, loop, tcfg, seconds, loop.step - start)
+    return _result(out_dir, s, loop, tcfg, seconds, loop.step - start, _tail_rate(stamps))
 
 
-def _result(out_dir, s: _Setup, loop: _Loop, tcfg, seconds: float, done: int) -> TrainResult:
+def _tail_rate(stamps: list[float]) -> float:
+    """Steps/s over the last third of the steps (from the stamp before the window)."""
+    n = len(stamps) // 3
+    if n < 1:
+        return 0.0
+    return n / max(stamps[-1] - stamps[-n - 1], 1e-9)
+
+
+def _result(out_dir, s: _Setup, loop: _Loop, tcfg, seconds: float, done: int,
+            tail_rate: float = 0.0) -> TrainResult:
     vals = [r["val_loss"] for r in loop.log if r.get("val_loss") is not None]
     tail = [r["train_loss"] for r in loop.log[-max(1, min(20, len(loop.log))):]]
     rate = done / seconds if seconds > 0 else 0.0
     return TrainResult(out_dir, count_params(s.model), loop.step,
                        float(np.mean(tail)) if tail else float("nan"),
                        vals[-1] if vals else None, rate, rate * tcfg.batch_size, seconds,
-                       len(s.split[0]), len(s.split[1]))
+                       len(s.split[0]), len(s.split[1]), tail_rate)
