@@ -78,6 +78,10 @@ class EvalRunConfig(dg.Config):
     modes: list[str] = ["fg", "raw"]  # noqa: RUF012
     workers: int = 0  # 0: every core
     videos: int = 2
+    # FG prompts: "verified" = the source's verified FG instructions of each variant (the
+    # style the policy was trained on; scene e uses the e-th most common), "template" = the
+    # suite's one-line description of the variant
+    fg_prompts: str = "verified"
 
 
 def eval_source(cfg: Config, name: str = ""):
@@ -138,12 +142,50 @@ def policy_evaluations(context: dg.AssetExecutionContext, config: EvalRunConfig,
                                 f"partition {head}|{ratio} first")
     src = eval_source(cfg, config.source or _checkpoint_source(ckpt, cfg))
     out = root.root / "eval" / ratio / head
+    tasks = _tasks(src, config)
+    prompts = _fg_prompts(root.root, ratio, src.name, tasks, config.fg_prompts)
+    if config.fg_prompts == "verified" and not prompts:
+        context.log.warning(f"no verified FG instructions of {src.name} under "
+                            f"{root.root / 'mixtures'}: prompting with the suite's templates")
     with timed() as t:
         s = evaluate_checkpoint(policy_factory(ckpt), sim_adapter(cfg.field_map(src)),
-                                _tasks(src, config), config.episodes, _eval_config(config),
+                                tasks, config.episodes, _eval_config(config),
                                 out, seed=config.seed, videos=config.videos,
-                                workers=config.workers or os.cpu_count() or 1)
+                                workers=config.workers or os.cpu_count() or 1,
+                                fg_prompts=prompts, fg_prompt_source="verified")
     return dg.MaterializeResult(metadata=_metadata(s, out, t["seconds"]))
+
+
+def _fg_prompts(root, ratio: str, source: str, tasks: list[str], mode: str
+                ) -> dict[tuple[str, str], list[str]]:
+    """(env id, variant) -> the source's verified FG instructions of that variant, most
+    common first, read from a mixture's episode table (the checkpoint's own ratio first;
+    held-out episodes included, so the OOD variant gets its own). Empty for "template"."""
+    import polars as pl
+
+    from finevla_policy.sim.tasks import get_task
+
+    if mode not in ("verified", "template"):
+        raise ValueError(f"policy_evaluations config fg_prompts: expected 'verified' or "
+                         f"'template', got {mode!r}")
+    tables = [root / "mixtures" / ratio / "episodes.parquet",
+              *sorted((root / "mixtures").glob("*/episodes.parquet"))]
+    table = next((p for p in tables if p.is_file()), None)
+    if mode == "template" or table is None:
+        return {}
+    eps = pl.read_parquet(table).filter((pl.col("source") == source)
+                                        & pl.col("fg_instruction").is_not_null())
+    out: dict[tuple[str, str], list[str]] = {}
+    for env_id in tasks:
+        task = get_task(env_id)
+        rows = eps.filter(pl.col("task") == task.raw_instruction)
+        for v in task.variants:
+            counts = (rows.filter(pl.col("variant") == v.name)["fg_instruction"]
+                      .value_counts(sort=True, name="n"))
+            texts = counts.sort(["n", "fg_instruction"], descending=[True, False])
+            if texts.height:
+                out[(task.env_id, v.name)] = texts["fg_instruction"].to_list()
+    return out
 
 
 def _metadata(s: dict, out, seconds: float) -> dict:

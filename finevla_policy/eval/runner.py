@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
 
@@ -31,9 +31,18 @@ def _pair(task) -> tuple[str, str] | None:
     return (ids[0], ids[1]) if len(ids) == 2 else None
 
 
+FgPrompts = Mapping[tuple[str, str], Sequence[str]]
+
+
 def plan_trials(tasks: Sequence[str], episodes: int, seed: int = 0,
-                cfg: EvalConfig | None = None) -> list[TrialSpec]:
-    """Every (task, scene, variant, mode, guidance) trial, in a fixed order."""
+                cfg: EvalConfig | None = None,
+                fg_prompts: FgPrompts | None = None) -> list[TrialSpec]:
+    """Every (task, scene, variant, mode, guidance) trial, in a fixed order.
+
+    ``fg_prompts``: (env id, variant) -> FG instructions to prompt with (e.g. the source's
+    verified FG instructions of that variant: the style the policy was trained on); scene
+    ``e`` uses the ``e % n``-th. A variant without any uses the suite's one-line
+    ``fg_instruction``."""
     cfg = cfg or EvalConfig()
     out: list[TrialSpec] = []
     order = [t.env_id for t in TASKS]
@@ -44,11 +53,17 @@ def plan_trials(tasks: Sequence[str], episodes: int, seed: int = 0,
             s = eval_scene_seed(seed, ti, e)
             for v in task.variants:
                 for mode in cfg.modes:
-                    text = v.fg_instruction if mode == "fg" else task.raw_instruction
+                    text = (_fg_text(task.env_id, v, e, fg_prompts) if mode == "fg"
+                            else task.raw_instruction)
                     for g in cfg.guidance:
                         out.append(TrialSpec(task.env_id, v.name, v.factor, v.ood, s, e, mode,
                                              text, float(g), None if v.ood else _pair(task)))
     return out
+
+
+def _fg_text(env_id: str, variant, episode: int, prompts: FgPrompts | None) -> str:
+    texts = list((prompts or {}).get((env_id, variant.name), ()))
+    return texts[episode % len(texts)] if texts else variant.fg_instruction
 
 
 # -- workers -----------------------------------------------------------------------------

@@ -14,7 +14,7 @@ from pathlib import Path
 import polars as pl
 
 from finevla_policy.eval.protocol import EnvAdapter, EvalConfig, Policy, TrialSpec
-from finevla_policy.eval.runner import plan_trials, run_trials
+from finevla_policy.eval.runner import FgPrompts, plan_trials, run_trials
 from finevla_policy.eval.stats import FACTORS, summarize
 from finevla_policy.storage import atomic_dir, write_bytes, write_json, write_parquet
 
@@ -68,21 +68,27 @@ def factors_png(summary: dict) -> bytes:
 def evaluate_checkpoint(factory: Callable[[], Policy], adapter: EnvAdapter,
                         tasks: Sequence[str], episodes: int, cfg: EvalConfig,
                         out_dir: str | Path, *, seed: int = 0, workers: int = 1,
-                        videos: int = 2, progress: bool = True) -> dict:
+                        videos: int = 2, progress: bool = True,
+                        fg_prompts: FgPrompts | None = None,
+                        fg_prompt_source: str = "template") -> dict:
     """Run the plan, write the folder (swapped in whole at the end: an interrupted run
-    leaves the previous evaluation intact), return the summary (with ``media`` names)."""
-    specs = plan_trials(tasks, episodes, seed, cfg)
+    leaves the previous evaluation intact), return the summary (with ``media`` names).
+    ``fg_prompts`` (see ``plan_trials``) and ``fg_prompt_source`` (its name, for the
+    summary) choose the FG instructions."""
+    specs = plan_trials(tasks, episodes, seed, cfg, fg_prompts)
     trials = run_trials(factory, adapter, specs, cfg, workers=workers, progress=progress)
     with atomic_dir(out_dir) as out:
         return _write_folder(factory, adapter, specs, trials, cfg, out, seed, episodes,
-                             list(tasks), videos)
+                             list(tasks), videos, fg_prompt_source if fg_prompts else "template")
 
 
 def _write_folder(factory, adapter, specs, trials: pl.DataFrame, cfg: EvalConfig, out: Path,
-                  seed: int, episodes: int, tasks: list[str], videos: int) -> dict:
+                  seed: int, episodes: int, tasks: list[str], videos: int,
+                  fg_prompt_source: str = "template") -> dict:
     write_parquet(trials, out / "trials.parquet")
     summary = summarize(trials, seed)
     summary.update({"trials": trials.height, "episodes": episodes, "tasks": tasks,
+                    "fg_prompts": fg_prompt_source,
                     "eval_config": {"exec_steps": cfg.exec_steps, "max_steps": cfg.max_steps,
                                     "settle_steps": cfg.settle_steps,
                                     "guidance": list(cfg.guidance), "modes": list(cfg.modes)},

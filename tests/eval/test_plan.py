@@ -39,3 +39,36 @@ def test_eval_config_says_what_is_wrong():
         EvalConfig(exec_steps=0)
     with pytest.raises(ValueError, match="modes: expected 'fg' and/or 'raw'"):
         EvalConfig(modes=("fine",))
+
+
+def test_fg_prompts_replace_the_template_and_cycle_over_scenes():
+    prompts = {("FineVLA-Color-v1", "red"): ["red text one", "red text two"]}
+    specs = plan_trials(["color"], 3, cfg=EvalConfig(modes=("fg", "raw")), fg_prompts=prompts)
+    red = {s.episode: s.instruction for s in specs if s.variant == "red" and s.mode == "fg"}
+    assert red == {0: "red text one", 1: "red text two", 2: "red text one"}
+    blue = get_task("color").variants[1]
+    assert {s.instruction for s in specs if s.variant == "blue" and s.mode == "fg"} == {
+        blue.fg_instruction}  # no prompt for blue: the suite's template
+    assert {s.instruction for s in specs if s.mode == "raw"} == {"Put a cube in the green zone."}
+
+
+def test_fg_prompts_come_from_the_verified_fg_of_each_variant(tmp_path):
+    import polars as pl
+
+    from finevla_pipeline.assets.evaluate import _fg_prompts
+
+    eps = pl.DataFrame({
+        "source": ["sim"] * 5 + ["other"],
+        "task": ["Put a cube in the green zone."] * 4 + ["Pick up the block.", "Put a cube in the green zone."],
+        "variant": ["red", "red", "red", "blue", "top", "blue"],
+        "fg_instruction": ["b red", "a red", "a red", None, "top text", "not this source"],
+    })
+    (tmp_path / "mixtures" / "1:1").mkdir(parents=True)
+    eps.write_parquet(tmp_path / "mixtures" / "1:1" / "episodes.parquet")
+    got = _fg_prompts(tmp_path, "raw_only", "sim", ["FineVLA-Color-v1", "FineVLA-Approach-v1"],
+                      "verified")  # no raw_only table: any mixture's (the pool is shared)
+    assert got == {("FineVLA-Color-v1", "red"): ["a red", "b red"],  # most common first
+                   ("FineVLA-Approach-v1", "top"): ["top text"]}
+    assert _fg_prompts(tmp_path, "1:1", "sim", ["FineVLA-Color-v1"], "template") == {}
+    with pytest.raises(ValueError, match="fg_prompts: expected 'verified' or 'template'"):
+        _fg_prompts(tmp_path, "1:1", "sim", ["FineVLA-Color-v1"], "paper")
