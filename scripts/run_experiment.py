@@ -93,7 +93,8 @@ def plan(args: argparse.Namespace, root: Path, source: str) -> list[Stage]:
             stages.append(Stage("train", "policy_checkpoints", pk, root / "policies" / r / h,
                                 {"ops": {"policy_checkpoints": {"config": {
                                     "preset": args.preset, "resume": True,
-                                    "steps": args.train_steps}}}}))
+                                    "steps": args.train_steps,
+                                    "threads": args.threads or os.cpu_count() or 1}}}}))
             stages.append(Stage("evaluate", "policy_evaluations", pk,
                                 root / "eval" / r / h / "summary.json",
                                 {"ops": {"policy_evaluations": {"config": ev}}}))
@@ -208,6 +209,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--videos", type=int, default=-1, help="rollout videos per checkpoint "
                    "(-1: the preset's)")
     p.add_argument("--workers", type=int, default=0, help="eval processes (0: every core)")
+    p.add_argument("--threads", type=int, default=0, help="torch threads per training "
+                   "(0: every core; the Makefile's OMP_NUM_THREADS=1 would otherwise leave "
+                   "half of a 2-core machine idle)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--cli", action="store_true", help="one `dagster asset materialize` per stage")
     return p

@@ -5,6 +5,7 @@ config the mixtures read."""
 from __future__ import annotations
 
 import importlib.util
+import os
 import sys
 from pathlib import Path
 
@@ -31,6 +32,17 @@ def test_plan_orders_one_head_at_a_time(tmp_path):
     trained = [s.partition for s in stages if s.kind == "train"]
     assert trained == [f"oft|{r}" for r in mod.RUN_ORDER] + [f"flow|{r}" for r in mod.RUN_ORDER]
     assert sorted(mod.RUN_ORDER) == sorted(mod.ALL_RATIOS)
+    # the run configs are valid for the assets' config classes; training uses every core
+    from finevla_pipeline.assets.evaluate import EvalRunConfig
+    from finevla_pipeline.assets.train import TrainRunConfig
+
+    for s in stages:
+        if s.kind in ("train", "evaluate"):
+            op = "policy_checkpoints" if s.kind == "train" else "policy_evaluations"
+            conf = (TrainRunConfig if s.kind == "train" else EvalRunConfig)(
+                **s.run_config["ops"][op]["config"])
+            if s.kind == "train":
+                assert conf.threads == (os.cpu_count() or 1)
     # every training stage is followed by the evaluation of the same checkpoint
     for i, s in enumerate(stages):
         if s.kind == "train":
