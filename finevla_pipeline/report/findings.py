@@ -95,12 +95,25 @@ def curve_shape(evals: list[dict[str, Any]], head: str) -> str | None:
     best = max(pts, key=lambda p: p[1])
     ends = (pts[0][1], pts[-1][1])
     if best[0] not in (pts[0][0], pts[-1][0]) and best[1] > max(ends):
+        lo = _credit_bound(_by(evals, head)[best[0]], "lo")
+        end = pts[0] if ends[0] >= ends[1] else pts[-1]
+        hi = _credit_bound(_by(evals, head)[end[0]], "hi")
+        if lo is not None and hi is not None and lo <= hi:
+            return (f"{head}: flat at the top, not an inverted U: the FG-instruction score "
+                    f"is highest at {best[0]} ({100 * best[1]:.1f}) but within the 95% "
+                    f"intervals of {end[0]} ({100 * end[1]:.1f}).")
         return (f"{head}: the FG-instruction score peaks inside the sweep at {best[0]} "
                 f"({100 * best[1]:.1f} vs {100 * ends[0]:.1f} at {pts[0][0]} and "
                 f"{100 * ends[1]:.1f} at {pts[-1][0]}): an inverted U like the paper's "
                 "(check the intervals before reading much into it).")
     return (f"{head}: no inverted U: the best FG-instruction score is at the end of the "
             f"sweep ({best[0]}, {100 * best[1]:.1f}).")
+
+
+def _credit_bound(summary: dict, side: str) -> float | None:
+    """The FG group's in-distribution subgoal-credit interval bound (None if absent)."""
+    g = _group(summary, "fg")
+    return ((g or {}).get("id") or {}).get("credit", {}).get(side)
 
 
 def targets(evals: list[dict[str, Any]], head: str) -> list[dict[str, Any]]:

@@ -148,3 +148,18 @@ def test_nothing_decided_is_said_not_drawn(tmp_path):
     assert not [c for c in plots.curve_series(r["evaluations"]) if c["what"] == "S_decided"]
     dec = [t for t in rep["targets"] if t.get("metric") == "S_decided"]
     assert len(dec) == 4 and all(t["passed"] is None and "undefined" in t["value"] for t in dec)
+
+
+def test_curve_shape_reads_the_intervals():
+    def ev(scores: dict[str, tuple[float, float, float]]):
+        return [{"ratio": k, "head": "oft", "summary": {"groups": [
+            {"mode": "fg", "guidance": 1.0, "score_id": m,
+             "id": {"credit": {"mean": m, "lo": lo, "hi": hi}}}]}}
+            for k, (m, lo, hi) in scores.items()]
+
+    flat_top = ev({"raw_only": (0.26, 0.2, 0.3), "4:1": (0.642, 0.57, 0.72),
+                   "fg_only": (0.637, 0.56, 0.71)})  # the 30-demo sweep's top: a 0.5-point gap
+    assert "flat at the top, not an inverted U" in findings.curve_shape(flat_top, "oft")
+    peak = ev({"raw_only": (0.26, 0.2, 0.3), "1:1": (0.8, 0.72, 0.88),
+               "fg_only": (0.5, 0.42, 0.58)})
+    assert "an inverted U like the paper's" in findings.curve_shape(peak, "oft")
