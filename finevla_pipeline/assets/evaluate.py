@@ -168,10 +168,12 @@ def _fg_prompts(root, ratio: str, source: str, tasks: list[str], mode: str
     if mode not in ("verified", "template"):
         raise ValueError(f"policy_evaluations config fg_prompts: expected 'verified' or "
                          f"'template', got {mode!r}")
-    tables = [root / "mixtures" / ratio / "episodes.parquet",
-              *sorted((root / "mixtures").glob("*/episodes.parquet"))]
-    table = next((p for p in tables if p.is_file()), None)
-    if mode == "template" or table is None:
+    if mode == "template":
+        return {}
+    own = root / "mixtures" / ratio / "episodes.parquet"
+    table = own if own.is_file() else next(iter(sorted(
+        (root / "mixtures").glob("*/episodes.parquet"))), None)
+    if table is None:
         return {}
     eps = pl.read_parquet(table).filter((pl.col("source") == source)
                                         & pl.col("fg_instruction").is_not_null())
@@ -180,9 +182,8 @@ def _fg_prompts(root, ratio: str, source: str, tasks: list[str], mode: str
         task = get_task(env_id)
         rows = eps.filter(pl.col("task") == task.raw_instruction)
         for v in task.variants:
-            counts = (rows.filter(pl.col("variant") == v.name)["fg_instruction"]
-                      .value_counts(sort=True, name="n"))
-            texts = counts.sort(["n", "fg_instruction"], descending=[True, False])
+            texts = (rows.filter(pl.col("variant") == v.name).group_by("fg_instruction")
+                     .len().sort(["len", "fg_instruction"], descending=[True, False]))
             if texts.height:
                 out[(task.env_id, v.name)] = texts["fg_instruction"].to_list()
     return out

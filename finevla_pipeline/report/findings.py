@@ -76,7 +76,8 @@ def _num(x: float | None) -> float | None:
 
 
 def _pct(x: float | None) -> float | None:
-    return None if x is None or (isinstance(x, float) and math.isnan(x)) else 100.0 * x
+    v = _num(x)
+    return None if v is None else 100.0 * v
 
 
 def _by(evals: list[dict], head: str) -> dict[str, dict]:
@@ -87,7 +88,8 @@ def curve_shape(evals: list[dict[str, Any]], head: str) -> str | None:
     """One sentence on the FG-instruction subgoal score against the ratio for ``head``."""
     from finevla_pipeline.mixtures.ratios import RATIO_KEYS
 
-    pts = [(k, _group(s, "fg")["score_id"]) for k, s in _by(evals, head).items()
+    by = _by(evals, head)
+    pts = [(k, _group(s, "fg")["score_id"]) for k, s in by.items()
            if _group(s, "fg") is not None]
     pts = sorted(pts, key=lambda p: RATIO_KEYS.index(p[0]))
     if len(pts) < 3:
@@ -95,9 +97,9 @@ def curve_shape(evals: list[dict[str, Any]], head: str) -> str | None:
     best = max(pts, key=lambda p: p[1])
     ends = (pts[0][1], pts[-1][1])
     if best[0] not in (pts[0][0], pts[-1][0]) and best[1] > max(ends):
-        lo = _credit_bound(_by(evals, head)[best[0]], "lo")
+        lo = _credit_bound(by[best[0]], "lo")
         end = pts[0] if ends[0] >= ends[1] else pts[-1]
-        hi = _credit_bound(_by(evals, head)[end[0]], "hi")
+        hi = _credit_bound(by[end[0]], "hi")
         if lo is not None and hi is not None and lo <= hi:
             return (f"{head}: flat at the top, not an inverted U: the FG-instruction score "
                     f"is highest at {best[0]} ({100 * best[1]:.1f}) but within the 95% "

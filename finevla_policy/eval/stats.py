@@ -286,7 +286,8 @@ def summarize(df: pl.DataFrame, seed: int = 0) -> dict:
         s_all = [r["steerability"]["S"] for r in tasks if "steerability" in r]
         s_lo, s_hi = _mean_boot_ci([r["steerability"].pop("boot") for r in tasks
                                     if "steerability" in r])
-        decided = decided_mean(_decided_rows(tasks))
+        pairs = _decided_rows(tasks)
+        decided = decided_mean(pairs)
         for r in tasks:
             r.get("steerability_decided", {}).pop("boot", None)
         out["groups"].append({
@@ -296,7 +297,7 @@ def summarize(df: pl.DataFrame, seed: int = 0) -> dict:
             "score_id": _nanmean(task_scores), "score_ood": _nanmean(ood_scores),
             "score_all": _nanmean(task_scores + ood_scores),
             "S_mean": _nanmean(s_all), "S_mean_lo": s_lo, "S_mean_hi": s_hi,
-            "S_decided_mean": _nanmean([r["S"] for r in _decided_rows(tasks)]),
+            "S_decided_mean": _nanmean([r["S"] for r in pairs]),
             "S_decided_mean_ci": decided,
             "follow_factor_mean": _nanmean([v["followed"]["rate"] for v in factors.values()])})
     return out
