@@ -6,6 +6,7 @@ Each config validates itself and names both values when two disagree.
 from __future__ import annotations
 
 import dataclasses
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -111,10 +112,11 @@ class TrainConfig:
     val_every: int = 250
     val_batches: int = 4
     checkpoint_every: int = 1000
-    device: str = "cpu"
+    device: str = "cpu"  # cpu, cuda, cuda:N, or auto (cuda when torch sees one, else cpu)
     threads: int | None = None
 
     def __post_init__(self) -> None:
+        check_device_name(self.device, "train config: device")
         if self.warmup_steps > self.steps:
             raise ValueError(f"warmup_steps ({self.warmup_steps}) > steps ({self.steps})")
         if self.steps < 1 or self.batch_size < 1:
@@ -129,6 +131,34 @@ class TrainConfig:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
         return cls(**_known(cls, d, "train config"))
+
+
+_DEVICE = re.compile(r"cpu|auto|cuda(:\d+)?")
+
+
+def check_device_name(name: str, what: str = "device") -> None:
+    """A device string this package accepts (validated before torch sees it)."""
+    if not isinstance(name, str) or not _DEVICE.fullmatch(name):
+        raise ValueError(f"{what} {name!r}: expected cpu, cuda, cuda:N or auto")
+
+
+def resolve_device(name: str, what: str = "device") -> str:
+    """``name`` as a torch device string: ``auto`` becomes cuda where torch sees a GPU and cpu
+    elsewhere; cuda on a machine without one is a clear error, not a torch traceback."""
+    import torch
+
+    check_device_name(name, what)
+    if name == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if name.startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise ValueError(f"{what} {name!r}: torch {torch.__version__} sees no CUDA GPU on "
+                             "this machine (use cpu, or auto to fall back to it)")
+        index = int(name.split(":")[1]) if ":" in name else 0
+        if index >= torch.cuda.device_count():
+            raise ValueError(f"{what} {name!r}: this machine has "
+                             f"{torch.cuda.device_count()} CUDA device(s)")
+    return name
 
 
 def _known(cls, d: dict[str, Any], what: str) -> dict[str, Any]:
@@ -159,7 +189,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
                    "dropout": 0.1, "cameras": [], "image_size": 128,
                    "image_encoder": "none"},
         "train": {"steps": 60000, "batch_size": 128, "lr": 1e-4, "warmup_steps": 1000,
-                  "val_every": 1000, "checkpoint_every": 5000, "device": "cuda"},
+                  "val_every": 1000, "checkpoint_every": 5000, "device": "auto"},
     },
 }
 

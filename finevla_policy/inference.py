@@ -9,7 +9,7 @@ import numpy as np
 import torch
 
 from finevla_policy import checkpoint as ck
-from finevla_policy.config import PolicyConfig
+from finevla_policy.config import PolicyConfig, resolve_device
 from finevla_policy.model import Batch, SteerableModel
 from finevla_policy.normalize import QuantileNorm
 from finevla_policy.text import TextCache, TextEncoder, TextFeatures
@@ -22,6 +22,7 @@ class SteerablePolicy:
     def __init__(self, model: SteerableModel, state_norm: QuantileNorm,
                  action_norm: QuantileNorm, config: dict[str, Any], device: str = "cpu",
                  text_encoder: Any = None, text_cache: TextCache | None = None) -> None:
+        device = resolve_device(device, "policy device")
         self.model = model.to(device).eval()
         self.state_norm, self.action_norm = state_norm, action_norm
         self.config = config

@@ -8,6 +8,7 @@ weights of the uninterrupted one (numpy and torch RNG states travel in train_sta
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -17,7 +18,7 @@ import numpy as np
 import torch
 
 from finevla_policy import checkpoint as ck
-from finevla_policy.config import PolicyConfig, TrainConfig
+from finevla_policy.config import PolicyConfig, TrainConfig, resolve_device
 from finevla_policy.data import TrainingSet
 from finevla_policy.loader import ChunkSampler, TextTable
 from finevla_policy.model import SteerableModel, count_params
@@ -193,6 +194,7 @@ def train_policy(ts: TrainingSet, out_dir: Path | str, pcfg: PolicyConfig, tcfg:
     from tqdm.auto import tqdm
 
     out_dir = Path(out_dir)
+    tcfg = dataclasses.replace(tcfg, device=resolve_device(tcfg.device, "train config: device"))
     if tcfg.threads:
         torch.set_num_threads(tcfg.threads)
     text = text_table(ts, Path(text_cache_dir), pcfg.max_text_tokens)

@@ -93,3 +93,27 @@ def test_missing_mixture_and_bad_ratio(tmp_path):
         policy_dir(cfg.root, "1-2", "oft")
     with pytest.raises(ValueError, match="unknown head 'act'"):
         policy_dir(cfg.root, "1:2", "act")
+
+
+def test_device_names_and_a_missing_gpu(tmp_path, text_cache_dir):
+    import torch
+
+    from finevla_policy.config import resolve_device
+
+    with pytest.raises(ValueError, match=r"train config: device 'gpu': expected cpu, cuda"):
+        TrainConfig(device="gpu")
+    assert resolve_device("cpu") == "cpu"
+    assert resolve_device("auto") == ("cuda" if torch.cuda.is_available() else "cpu")
+    if torch.cuda.is_available():
+        assert resolve_device("cuda") == "cuda"
+        with pytest.raises(ValueError, match=r"'cuda:99': this machine has \d+ CUDA device"):
+            resolve_device("cuda:99")
+        return
+    # no GPU here: cuda is refused before any work starts, naming the field
+    p, t = preset("smoke", "oft", train={"steps": 3, "warmup_steps": 1, "device": "cuda"})
+    with pytest.raises(ValueError, match=r"train config: device 'cuda': torch .* sees no "
+                                         r"CUDA GPU"):
+        train_policy(smooth_set(), tmp_path / "ck", p, t, text_cache_dir, progress=False)
+    assert not (tmp_path / "ck").exists()
+    # the paper preset asks for auto, so it still runs (on the CPU) where there is no GPU
+    assert preset("paper")[1].device == "auto"
