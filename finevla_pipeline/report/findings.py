@@ -85,7 +85,12 @@ def _by(evals: list[dict], head: str) -> dict[str, dict]:
 
 
 def curve_shape(evals: list[dict[str, Any]], head: str) -> str | None:
-    """One sentence on the FG-instruction subgoal score against the ratio for ``head``."""
+    """One sentence on the FG-instruction subgoal score against the ratio for ``head``.
+
+    A peak inside the sweep is called an inverted U only when it beats the higher end of
+    the sweep beyond chance: by the paired bootstrap over the scenes both checkpoints ran
+    (their ``trials.parquet``), else, without trials tables, when the two 95% intervals do
+    not overlap."""
     from finevla_pipeline.mixtures.ratios import RATIO_KEYS
 
     by = _by(evals, head)
@@ -97,19 +102,46 @@ def curve_shape(evals: list[dict[str, Any]], head: str) -> str | None:
     best = max(pts, key=lambda p: p[1])
     ends = (pts[0][1], pts[-1][1])
     if best[0] not in (pts[0][0], pts[-1][0]) and best[1] > max(ends):
-        lo = _credit_bound(by[best[0]], "lo")
         end = pts[0] if ends[0] >= ends[1] else pts[-1]
-        hi = _credit_bound(by[end[0]], "hi")
-        if lo is not None and hi is not None and lo <= hi:
+        d = _paired_credit(evals, head, end[0], best[0])
+        if d is not None:
+            within = d["lo"] <= 0.0
+            why = (f"paired difference {100 * d['diff']:+.1f} [{100 * d['lo']:+.1f}, "
+                   f"{100 * d['hi']:+.1f}] over {d['scenes']} shared scenes")
+        else:
+            lo, hi = _credit_bound(by[best[0]], "lo"), _credit_bound(by[end[0]], "hi")
+            within = lo is not None and hi is not None and lo <= hi
+            why = "95% intervals overlap" if within else "95% intervals apart"
+        if within:
             return (f"{head}: flat at the top, not an inverted U: the FG-instruction score "
-                    f"is highest at {best[0]} ({100 * best[1]:.1f}) but within the 95% "
-                    f"intervals of {end[0]} ({100 * end[1]:.1f}).")
+                    f"is highest at {best[0]} ({100 * best[1]:.1f}) but not beyond chance "
+                    f"above {end[0]} ({100 * end[1]:.1f}; {why}).")
         return (f"{head}: the FG-instruction score peaks inside the sweep at {best[0]} "
                 f"({100 * best[1]:.1f} vs {100 * ends[0]:.1f} at {pts[0][0]} and "
-                f"{100 * ends[1]:.1f} at {pts[-1][0]}): an inverted U like the paper's "
-                "(check the intervals before reading much into it).")
+                f"{100 * ends[1]:.1f} at {pts[-1][0]}; against {end[0]}: {why}): an "
+                "inverted U like the paper's.")
     return (f"{head}: no inverted U: the best FG-instruction score is at the end of the "
             f"sweep ({best[0]}, {100 * best[1]:.1f}).")
+
+
+def _paired_credit(evals: list[dict[str, Any]], head: str, a: str, b: str) -> dict | None:
+    """Subgoal credit of checkpoint ``b`` minus ``a`` (FG instruction, plain inference, ID
+    trials) by the paired bootstrap over shared scenes; None without both trials tables."""
+    import polars as pl
+
+    from finevla_policy.eval.stats import paired_bootstrap
+
+    paths = {e["ratio"]: e.get("trials") for e in evals if e["head"] == head}
+    if not (paths.get(a) and paths.get(b)):
+        return None
+
+    def fg(p: str) -> pl.DataFrame:
+        t = pl.read_parquet(p)
+        return t.filter((pl.col("mode") == "fg") & (pl.col("guidance") == 1.0) & ~pl.col("ood")
+                        & (pl.col("error").fill_null("") == ""))
+
+    d = paired_bootstrap(fg(paths[a]), fg(paths[b]), "credit")
+    return None if d["n"] == 0 else d
 
 
 def _credit_bound(summary: dict, side: str) -> float | None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import polars as pl
 from report_fixture import build_data_root
 
@@ -163,3 +164,35 @@ def test_curve_shape_reads_the_intervals():
     peak = ev({"raw_only": (0.26, 0.2, 0.3), "1:1": (0.8, 0.72, 0.88),
                "fg_only": (0.5, 0.42, 0.58)})
     assert "an inverted U like the paper's" in findings.curve_shape(peak, "oft")
+
+
+def test_curve_shape_pairs_the_scenes(tmp_path):
+    # with trials tables the peak is tested by the paired bootstrap over shared scenes: the
+    # same summaries read "inverted U" when the peak wins scene by scene and "flat at the top"
+    # when the two checkpoints do the same in every scene
+    rng = np.random.default_rng(0)
+
+    def trials(name: str, credit: np.ndarray) -> str:
+        n = len(credit)
+        t = pl.DataFrame({"task": ["FineVLA-Color-v1"] * n, "variant": ["red", "blue"] * (n // 2),
+                          "episode": np.repeat(np.arange(n // 2), 2), "mode": ["fg"] * n,
+                          "guidance": [1.0] * n, "ood": [False] * n, "error": [None] * n,
+                          "credit": credit.astype(float)})
+        p = tmp_path / f"{name}.parquet"
+        t.write_parquet(p)
+        return str(p)
+
+    base = rng.uniform(0.2, 0.6, 100)
+    def ev(peak_credit: np.ndarray):
+        rows = {"raw_only": base * 0.5, "1:1": peak_credit, "fg_only": base}
+        return [{"ratio": k, "head": "oft", "trials": trials(k, c), "summary": {"groups": [
+            {"mode": "fg", "guidance": 1.0, "score_id": float(c.mean()),
+             "id": {"credit": {"mean": float(c.mean()), "lo": 0.0, "hi": 1.0}}}]}}
+            for k, c in rows.items()]
+
+    peak = findings.curve_shape(ev(base + 0.1), "oft")  # every scene 10 points higher
+    assert "an inverted U like the paper's" in peak and "over 50 shared scenes" in peak
+    assert "paired difference +10.0 [+10.0, +10.0]" in peak
+    noisy = base + rng.choice([-0.3, 0.32], 100)  # a higher mean, by chance
+    flat = findings.curve_shape(ev(noisy), "oft")
+    assert noisy.mean() > base.mean() and "flat at the top, not an inverted U" in flat
