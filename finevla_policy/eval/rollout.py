@@ -32,7 +32,10 @@ def run_trial(env, policy: Policy, adapter: EnvAdapter, spec: TrialSpec, cfg: Ev
     task = get_task(spec.task)
     var = task.variant(spec.variant)
     u.variant = var
-    obs, _ = env.reset(seed=spec.scene_seed)
+    # reconfigure: rebuild the physics scene, so nothing of the trial before (contact and
+    # solver caches) reaches this one; without it a trial's outcome could depend on which
+    # trial its worker ran before it (measured: 1 of 200 and 6 of 200 readings moved)
+    obs, _ = env.reset(seed=spec.scene_seed, options={"reconfigure": True})
     k = cfg.exec_steps or getattr(policy, "exec_horizon", None) or policy.chunk_len
     if hasattr(policy, "begin_episode"):
         policy.begin_episode(spec, k)

@@ -58,3 +58,23 @@ def test_a_trial_is_deterministic_per_seed():
     b = run_trials(ScriptedPolicyDouble, ADAPTER, spec, cfg, progress=False)
     cols = ["steps", "credit", "followed", "reading", "subgoals"]
     assert a.select(cols).equals(b.select(cols)) and a["steps"][0] == 30
+
+
+def test_every_trial_starts_from_a_rebuilt_scene():
+    # a reused env is reset with reconfigure, so no contact or solver cache of the trial
+    # before reaches the next one (with the 30-demo OFT checkpoint, one Rotate trial read
+    # 15.4 deg alone and 14.2 deg after another scene's trial in the same worker, before)
+    from finevla_policy.eval.rollout import run_trial
+    from finevla_policy.sim.envs import make_env
+
+    cfg = EvalConfig(exec_steps=8, modes=("fg",), max_steps=16, settle_steps=0)
+    spec = plan_trials(["rotate"], 1, cfg=cfg)[0]
+    env = make_env(spec.task)
+    try:
+        scenes = [env.unwrapped.scene]
+        for _ in range(2):
+            run_trial(env, ScriptedPolicyDouble(), ADAPTER, spec, cfg)
+            scenes.append(env.unwrapped.scene)
+        assert scenes[1] is not scenes[0] and scenes[2] is not scenes[1]
+    finally:
+        env.close()
