@@ -10,7 +10,8 @@ loop (:func:`finevla_policy.eval.rollout.run_trial`: observation, field-map adap
 ``predict_chunk`` every ``exec_horizon`` steps, action conversion, the sim log, scoring;
 same task, ``--steps`` steps, settle stop off) and ``replay`` (``env.step`` with the very
 actions the loop sent, from the same scene seed: the env's own time in that rollout, the
-same physics, contacts and IK). The load drifts on a shared 2-core machine, so the rounds
+same physics, contacts and IK). Both the loop and the two env-only runs include the trial's
+reset with a rebuilt scene (``reconfigure``, about 0.3 s), which is the env's time. The load drifts on a shared 2-core machine, so the rounds
 interleave and the ratios are medians over rounds.
 
 * ``overhead_vs_env`` = (eval wall s per step - replay wall s per step) / replay wall s per
@@ -108,9 +109,9 @@ def bench_env(env, actions: list | None, seed: int, steps: int,
     u = env.unwrapped
     task = get_task(TASK)
     u.variant = task.variant(variant) if variant else task.variants[0]
-    env.reset(seed=seed)
+    t0 = _clocks()  # the reset is the env's time in a trial too (a rebuilt scene, as there)
+    env.reset(seed=seed, options={"reconfigure": True})
     seq = actions or [env_action(u, np.r_[u.tcp_pose("main"), 0.04])] * steps
-    t0 = _clocks()
     for a in seq:
         env.step(a)
     return _per_step(t0, len(seq))
