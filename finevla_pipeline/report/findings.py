@@ -119,7 +119,8 @@ def curve_shape(evals: list[dict[str, Any]], head: str) -> str | None:
         return (f"{head}: the FG-instruction score peaks inside the sweep at {best[0]} "
                 f"({100 * best[1]:.1f} vs {100 * ends[0]:.1f} at {pts[0][0]} and "
                 f"{100 * ends[1]:.1f} at {pts[-1][0]}; against {end[0]}: {why}): an "
-                "inverted U like the paper's.")
+                "inverted U like the paper's, for these checkpoints (one training seed per "
+                "ratio: the interval covers the scenes, not the training run).")
     return (f"{head}: no inverted U: the best FG-instruction score is at the end of the "
             f"sweep ({best[0]}, {100 * best[1]:.1f}).")
 

@@ -192,7 +192,7 @@ def test_curve_shape_pairs_the_scenes(tmp_path):
 
     peak = findings.curve_shape(ev(base + 0.1), "oft")  # every scene 10 points higher
     assert "an inverted U like the paper's" in peak and "over 50 shared scenes" in peak
-    assert "paired difference +10.0 [+10.0, +10.0]" in peak
+    assert "paired difference +10.0 [+10.0, +10.0]" in peak and "not the training run" in peak
     noisy = base + rng.choice([-0.3, 0.32], 100)  # a higher mean, by chance
     flat = findings.curve_shape(ev(noisy), "oft")
     assert noisy.mean() > base.mean() and "flat at the top, not an inverted U" in flat
