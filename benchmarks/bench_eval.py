@@ -11,8 +11,9 @@ loop (:func:`finevla_policy.eval.rollout.run_trial`: observation, field-map adap
 same task, ``--steps`` steps, settle stop off) and ``replay`` (``env.step`` with the very
 actions the loop sent, from the same scene seed: the env's own time in that rollout, the
 same physics, contacts and IK). Both the loop and the two env-only runs include the trial's
-reset with a rebuilt scene (``reconfigure``, about 0.3 s), which is the env's time. The load drifts on a shared 2-core machine, so the rounds
-interleave and the ratios are medians over rounds.
+reset with a rebuilt scene (``reconfigure``, about 0.3 s), which is the env's time. The
+load drifts on a shared 2-core machine, so the rounds interleave and the ratios are medians
+over rounds.
 
 * ``overhead_vs_env`` = (eval wall s per step - replay wall s per step) / replay wall s per
   step: the target is < 0.5 (policy + logging under half of the env's own time).

@@ -152,7 +152,7 @@ def policy_evaluations(context: dg.AssetExecutionContext, config: EvalRunConfig,
                                 tasks, config.episodes, _eval_config(config),
                                 out, seed=config.seed, videos=config.videos,
                                 workers=config.workers or os.cpu_count() or 1,
-                                fg_prompts=prompts, fg_prompt_source="verified")
+                                fg_prompts=prompts, fg_prompt_source=config.fg_prompts)
     return dg.MaterializeResult(metadata=_metadata(s, out, t["seconds"]))
 
 

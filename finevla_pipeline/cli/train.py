@@ -30,7 +30,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--preset", default="cpu", choices=sorted(PRESETS))
     p.add_argument("--steps", type=int, default=0, help="override the preset's steps")
     p.add_argument("--batch-size", type=int, default=0)
-    p.add_argument("--device", default="", help="cpu (default), cuda, cuda:N, or auto (cuda where torch sees a GPU, else cpu)")
+    p.add_argument("--device", default="",
+                   help="cpu (default), cuda, cuda:N, or auto (cuda where torch sees a GPU, "
+                        "else cpu)")
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: default)")
     p.add_argument("--resume", action="store_true", help="continue from train_state.pt")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

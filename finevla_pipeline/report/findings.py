@@ -130,19 +130,19 @@ def _paired_credit(evals: list[dict[str, Any]], head: str, a: str, b: str) -> di
     trials) by the paired bootstrap over shared scenes; None without both trials tables."""
     import polars as pl
 
-    from finevla_policy.eval.stats import paired_bootstrap
+    from finevla_policy.eval.stats import id_pair_trials, paired_bootstrap
 
-    paths = {e["ratio"]: e.get("trials") for e in evals if e["head"] == head}
+    paths = _trials_paths(evals, head)
     if not (paths.get(a) and paths.get(b)):
         return None
-
-    def fg(p: str) -> pl.DataFrame:
-        t = pl.read_parquet(p)
-        return t.filter((pl.col("mode") == "fg") & (pl.col("guidance") == 1.0) & ~pl.col("ood")
-                        & (pl.col("error").fill_null("") == ""))
-
-    d = paired_bootstrap(fg(paths[a]), fg(paths[b]), "credit")
+    ta, tb = (id_pair_trials(pl.read_parquet(paths[k]), "fg", 1.0) for k in (a, b))
+    d = paired_bootstrap(ta, tb, "credit")
     return None if d["n"] == 0 else d
+
+
+def _trials_paths(evals: list[dict[str, Any]], head: str) -> dict[str, str | None]:
+    """ratio -> the checkpoint's trials.parquet (None when it has none), for ``head``."""
+    return {e["ratio"]: e.get("trials") for e in evals if e["head"] == head}
 
 
 def _credit_bound(summary: dict, side: str) -> float | None:
@@ -204,7 +204,7 @@ def _decided_diff(evals: list[dict[str, Any]], head: str) -> list[dict[str, Any]
 
     from finevla_policy.eval.stats import paired_bootstrap_decided
 
-    paths = {e["ratio"]: e.get("trials") for e in evals if e["head"] == head}
+    paths = _trials_paths(evals, head)
     if not (paths.get("fg_only") and paths.get("raw_only")):
         return []
     d = paired_bootstrap_decided(pl.read_parquet(paths["raw_only"]),

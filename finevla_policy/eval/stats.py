@@ -341,7 +341,9 @@ def paired_bootstrap(a: pl.DataFrame, b: pl.DataFrame, metric: str = "followed",
             "n": int(j.height), "scenes": len(s), "p_le_0": float((boot <= 0).mean())}
 
 
-def _id_pairs(df: pl.DataFrame, mode: str, guidance: float) -> pl.DataFrame:
+def id_pair_trials(df: pl.DataFrame, mode: str, guidance: float) -> pl.DataFrame:
+    """The trials of one ``mode`` / ``guidance`` that belong to an ID variant pair (no
+    errors, no OOD variant)."""
     ok = df.filter((pl.col("error").fill_null("") == "") & ~pl.col("ood")
                    & pl.col("pair").is_not_null())
     return ok.filter((pl.col("mode") == mode) & (pl.col("guidance") == guidance))
@@ -377,7 +379,7 @@ def paired_bootstrap_decided(a: pl.DataFrame, b: pl.DataFrame, mode: str = "fg",
     undefined in either is redrawn from its defined ones); 95% percentile interval of the
     mean difference and the share of resamples <= 0. Pairs undefined in either
     checkpoint are listed in ``excluded`` with the reason; none left gives ``None``."""
-    ta, tb = _id_pairs(a, mode, guidance), _id_pairs(b, mode, guidance)
+    ta, tb = id_pair_trials(a, mode, guidance), id_pair_trials(b, mode, guidance)
     out = {"diff": None, "lo": None, "hi": None, "p_le_0": None, "pairs": 0, "scenes": 0,
            "excluded": [], "reason": None}
     diffs, boots = [], []

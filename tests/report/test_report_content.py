@@ -177,6 +177,7 @@ def test_curve_shape_pairs_the_scenes(tmp_path):
         t = pl.DataFrame({"task": ["FineVLA-Color-v1"] * n, "variant": ["red", "blue"] * (n // 2),
                           "episode": np.repeat(np.arange(n // 2), 2), "mode": ["fg"] * n,
                           "guidance": [1.0] * n, "ood": [False] * n, "error": [None] * n,
+                          "pair": ["red|blue"] * n,
                           "credit": credit.astype(float)})
         p = tmp_path / f"{name}.parquet"
         t.write_parquet(p)
