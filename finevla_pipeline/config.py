@@ -323,6 +323,10 @@ class TrainSpec(_Strict):
     ratios: list[str] = Field(default_factory=lambda: list(_ratio_keys()))
     mode: Literal["sampling", "pairing"] = "sampling"
     seed: int = 0
+    # trainer seeds of every (ratio, head): the first trains policies/<ratio>/<head>/, each
+    # further one policies/<ratio>/seeds/<k>/<head>/ (training-run replicates on the same
+    # mixture, evaluated on the same scenes); empty: [seed]
+    seeds: list[int] = Field(default_factory=list)
     held_out: HeldOutSpec = Field(default_factory=HeldOutSpec)
     bench_split: BenchSplitSpec = Field(default_factory=BenchSplitSpec)
     epoch_draws: int | None = Field(default=None, gt=0)  # None: one draw per frame
@@ -337,6 +341,20 @@ class TrainSpec(_Strict):
         if len(set(v)) != len(v):
             raise ValueError(f"ratios must be unique, got {v}")
         return v
+
+    @field_validator("seeds")
+    @classmethod
+    def _seeds(cls, v: list[int]) -> list[int]:
+        if len(set(v)) != len(v):
+            raise ValueError(f"seeds must be unique, got {v}")
+        if any(k < 0 for k in v):
+            raise ValueError(f"seeds must be >= 0, got {v}")
+        return v
+
+    @property
+    def trainer_seeds(self) -> list[int]:
+        """The trainer seeds of every (ratio, head), the first one the primary checkpoint."""
+        return list(self.seeds) or [self.seed]
 
 
 def _ratio_keys() -> tuple[str, ...]:

@@ -205,19 +205,43 @@ def policy_overrides(cameras: list[str], encoder: str, size: int) -> dict:
     return out
 
 
+def replicate_dir(tree: str | os.PathLike[str], ratio: str, head: str, seed: int,
+                  seeds: list[int]) -> Path:
+    """Where trainer seed ``seed`` of (``ratio``, ``head``) lives in ``tree`` (the data
+    root's ``policies`` or ``eval``): ``<tree>/<ratio>/<head>`` for the first of ``seeds``
+    (the primary checkpoint: a one-seed sweep's layout), else
+    ``<tree>/<ratio>/seeds/<seed>/<head>`` (a sibling, not a subfolder: a checkpoint or an
+    evaluation folder is swapped in whole)."""
+    base = Path(tree) / ratio
+    return base / head if seeds and seed == seeds[0] else base / "seeds" / str(int(seed)) / head
+
+
+def replicate_dirs(tree: str | os.PathLike[str], ratio: str, head: str,
+                   seeds: list[int]) -> list[tuple[int, Path]]:
+    """``(seed, dir)`` of every trainer seed of (``ratio``, ``head``), the primary first."""
+    return [(k, replicate_dir(tree, ratio, head, k, seeds)) for k in seeds]
+
+
 def train_mixture_policy(cfg: Config, ratio: str, head: str, preset_name: str = "cpu", *,
-                         policy: dict | None = None, train: dict | None = None,
-                         resume: bool = False, progress: bool = True):
+                         seed: int | None = None, policy: dict | None = None,
+                         train: dict | None = None, resume: bool = False,
+                         progress: bool = True, training_set=None):
     """Train ``policies/<ratio>/<head>/`` on mixture ``ratio`` with a preset (+ overrides).
-    Shared by the ``policy_checkpoints`` asset and ``finevla train``. Returns
-    ``(TrainResult, TrainingSet)``."""
+    ``seed``: the trainer seed (default the first of ``train.seeds``); a seed other than the
+    first writes ``policies/<ratio>/seeds/<seed>/<head>/`` (:func:`replicate_dir`).
+    ``training_set``: a TrainingSet already built for this ratio and camera path (the asset
+    reuses one across seeds). Shared by the ``policy_checkpoints`` asset and
+    ``finevla train``. Returns ``(TrainResult, TrainingSet)``."""
     from finevla_policy.config import preset
     from finevla_policy.train import train_policy
 
-    out = policy_dir(cfg.root, ratio, head)
-    pcfg, tcfg = preset(preset_name, head, policy, {"seed": cfg.train.seed, **(train or {})})
-    ts = build_training_set(cfg.root, cfg, ratio, cameras=pcfg.cameras,
-                            image_size=pcfg.image_size)
+    seeds = cfg.train.trainer_seeds
+    seed = seeds[0] if seed is None else int(seed)
+    base = policy_dir(cfg.root, ratio, head)  # validates the ratio and the head
+    out = replicate_dir(base.parent.parent, base.parent.name, head, seed, seeds)
+    pcfg, tcfg = preset(preset_name, head, policy, {**(train or {}), "seed": seed})
+    ts = training_set or build_training_set(cfg.root, cfg, ratio, cameras=pcfg.cameras,
+                                            image_size=pcfg.image_size)
     root = DataRoot(cfg.root)
     res = train_policy(ts, out, pcfg, tcfg, root.cache_dir("text"),
                        resume=resume and (out / "train_state.pt").is_file(), progress=progress,

@@ -41,6 +41,11 @@ class Stage:
     partition: str | None
     done: Path | None  # the output that marks the stage complete (None: always run)
     run_config: dict = field(default_factory=dict)
+    also_done: tuple[Path, ...] = ()  # the same output of every further trainer seed
+
+    @property
+    def outputs(self) -> tuple[Path, ...]:
+        return () if self.done is None else (self.done, *self.also_done)
 
     @property
     def label(self) -> str:
@@ -60,6 +65,8 @@ def write_config(args: argparse.Namespace) -> Path:
     cfg = {"data_root": str(out / "data"), "sources": [src],
            "train": {"sources": [src["name"]], "ratios": list(args.ratios), "seed": args.seed,
                      "fg_set": args.fg_set}}
+    if args.seeds:
+        cfg["train"]["seeds"] = list(args.seeds)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "finevla.yaml"
     path.write_text(yaml.safe_dump(cfg, sort_keys=False))
@@ -87,17 +94,23 @@ def plan(args: argparse.Namespace, root: Path, source: str) -> list[Stage]:
                     root / "verified" / f"{source}.parquet")]
     stages += [Stage("mixture", "training_mixtures", r, root / "mixtures" / r / "manifest.parquet")
                for r in args.ratios]
+    from finevla_pipeline.train_data import replicate_dirs
+
+    seeds = list(args.seeds) or [args.seed]
     for h in args.heads:  # one head's whole curve before the next head's
         for r in run_order(args.ratios):
             pk = f"{h}|{r}"
-            stages.append(Stage("train", "policy_checkpoints", pk, root / "policies" / r / h,
+            ckpts = [d for _, d in replicate_dirs(root / "policies", r, h, seeds)]
+            evals = [d / "summary.json" for _, d in replicate_dirs(root / "eval", r, h, seeds)]
+            stages.append(Stage("train", "policy_checkpoints", pk, ckpts[0],
                                 {"ops": {"policy_checkpoints": {"config": {
                                     "preset": args.preset, "resume": True,
                                     "steps": args.train_steps,
-                                    "threads": args.threads or os.cpu_count() or 1}}}}))
-            stages.append(Stage("evaluate", "policy_evaluations", pk,
-                                root / "eval" / r / h / "summary.json",
-                                {"ops": {"policy_evaluations": {"config": ev}}}))
+                                    "threads": args.threads or os.cpu_count() or 1}}}},
+                                tuple(ckpts[1:])))
+            stages.append(Stage("evaluate", "policy_evaluations", pk, evals[0],
+                                {"ops": {"policy_evaluations": {"config": ev}}},
+                                tuple(evals[1:])))
     stages.append(Stage("report", "pipeline_report", None, None))
     return stages
 
@@ -112,8 +125,8 @@ def is_done(stage: Stage) -> bool:
     if stage.done is None:
         return False
     if stage.kind == "train":
-        return _trained(stage.done) is not None
-    return stage.done.exists()
+        return all(_trained(p) is not None for p in stage.outputs)
+    return all(p.exists() for p in stage.outputs)
 
 
 def run_cli(stage: Stage) -> None:
@@ -212,7 +225,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=0, help="torch threads per training "
                    "(0: every core; the Makefile's OMP_NUM_THREADS=1 would otherwise leave "
                    "half of a 2-core machine idle)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="mixture draws and sim source")
+    p.add_argument("--seeds", type=lambda s: [int(x) for x in s.split(",")], default=[],
+                   help="trainer seeds per (ratio, head), e.g. 0,1,2: training-run "
+                   "replicates on the same mixture, evaluated on the same scenes; the report's "
+                   "curve intervals then cover the training run too (default: --seed)")
     p.add_argument("--cli", action="store_true", help="one `dagster asset materialize` per stage")
     return p
 

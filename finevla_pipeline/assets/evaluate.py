@@ -1,6 +1,8 @@
 """Closed-loop evaluation asset: ``policy_evaluations``, partitioned like
 ``policy_checkpoints`` (ratio x head), writing ``eval/<ratio>/<head>/`` (trials.parquet,
-summary.json, factors.png, media/). The rollouts, scoring and statistics live in
+summary.json, factors.png, media/) for the primary checkpoint and
+``eval/<ratio>/seeds/<k>/<head>/`` for each further trainer seed of ``train.seeds``, all on
+the same scenes. The rollouts, scoring and statistics live in
 ``finevla_policy.eval``; this module only builds the env <-> canonical conversions from the
 source's field map (finevla_policy never imports the canonicalizer) and calls it.
 """
@@ -131,29 +133,48 @@ def _tasks(src, rc: EvalRunConfig) -> list[str]:
                       "Wilson intervals, S per pair; trials.parquet + summary + videos.")
 def policy_evaluations(context: dg.AssetExecutionContext, config: EvalRunConfig,
                        finevla: FineVLAResource) -> dg.MaterializeResult:
+    from finevla_pipeline.train_data import replicate_dirs
     from finevla_policy.eval.suite import evaluate_checkpoint, policy_factory
 
     cfg, root = finevla.config_and_root()
     keys = context.partition_key.keys_by_dimension
     ratio, head = keys["ratio"], keys["head"]
-    ckpt = root.root / "policies" / ratio / head
-    if not (ckpt / "config.json").is_file():
-        raise FileNotFoundError(f"{ckpt}: no checkpoint; materialize policy_checkpoints "
-                                f"partition {head}|{ratio} first")
-    src = eval_source(cfg, config.source or _checkpoint_source(ckpt, cfg))
-    out = root.root / "eval" / ratio / head
+    seeds = cfg.train.trainer_seeds
+    ckpts = replicate_dirs(root.root / "policies", ratio, head, seeds)
+    outs = dict(replicate_dirs(root.root / "eval", ratio, head, seeds))
+    for seed, ckpt in ckpts:
+        if not (ckpt / "config.json").is_file():
+            raise FileNotFoundError(f"{ckpt}: no checkpoint of trainer seed {seed} (train.seeds "
+                                    f"{seeds}); materialize policy_checkpoints partition "
+                                    f"{head}|{ratio} first")
+    src = eval_source(cfg, config.source or _checkpoint_source(ckpts[0][1], cfg))
     tasks = _tasks(src, config)
     prompts = _fg_prompts(root.root, ratio, src.name, tasks, config.fg_prompts)
     if config.fg_prompts == "verified" and not prompts:
         context.log.warning(f"no verified FG instructions of {src.name} under "
                             f"{root.root / 'mixtures'}: prompting with the suite's templates")
+    summaries = []
     with timed() as t:
-        s = evaluate_checkpoint(policy_factory(ckpt), sim_adapter(cfg.field_map(src)),
-                                tasks, config.episodes, _eval_config(config),
-                                out, seed=config.seed, videos=config.videos,
-                                workers=config.workers or os.cpu_count() or 1,
-                                fg_prompts=prompts, fg_prompt_source=config.fg_prompts)
-    return dg.MaterializeResult(metadata=_metadata(s, out, t["seconds"]))
+        for seed, ckpt in ckpts:  # every seed on the same scenes (config.seed): paired
+            s = evaluate_checkpoint(policy_factory(ckpt), sim_adapter(cfg.field_map(src)),
+                                    tasks, config.episodes, _eval_config(config),
+                                    outs[seed], seed=config.seed, videos=config.videos,
+                                    workers=config.workers or os.cpu_count() or 1,
+                                    fg_prompts=prompts, fg_prompt_source=config.fg_prompts)
+            summaries.append((seed, s))
+            context.log.info(f"evaluated {ratio}/{head} seed {seed} -> {outs[seed]}")
+    md = _metadata(summaries[0][1], outs[seeds[0]], t["seconds"])
+    if len(summaries) > 1:
+        md |= {"seeds": ", ".join(str(k) for k, _ in summaries),
+               "fg_success_by_seed": dg.MetadataValue.json(
+                   {str(k): _fg_success(s) for k, s in summaries})}
+    return dg.MaterializeResult(metadata=md)
+
+
+def _fg_success(summary: dict) -> float | None:
+    g = next((g for g in summary["groups"] if g["mode"] == "fg" and g["guidance"] == 1.0),
+             None)
+    return None if g is None else float(g["id"]["success"]["rate"])
 
 
 def _fg_prompts(root, ratio: str, source: str, tasks: list[str], mode: str

@@ -1,6 +1,7 @@
 """Policy training asset: ``policy_checkpoints``, multi-partitioned ratio x head (7 x 2),
 downstream of ``training_mixtures``, writing ``policies/<ratio>/<head>/`` (model.safetensors,
-config.json, normalization.json, loss.csv, loss.png, train_state.pt). The model and trainer
+config.json, normalization.json, loss.csv, loss.png, train_state.pt) for the first of
+``train.seeds`` and ``policies/<ratio>/seeds/<k>/<head>/`` for each further trainer seed. The model and trainer
 are ``finevla_policy``; the TrainingSet comes from ``finevla_pipeline.train_data``.
 """
 
@@ -45,33 +46,51 @@ def _overrides(rc: TrainRunConfig) -> dict:
                                 partition_dimension_name="ratio"))],
           kinds={"pytorch", "safetensors"},
           description="Steerable policy trained on one FG:Raw mixture with one action head "
-                      "(OFT or flow matching): weights, config, normalisation, loss curve.")
+                      "(OFT or flow matching), one per trainer seed of train.seeds: weights, "
+                      "config, normalisation, loss curve.")
 def policy_checkpoints(context: dg.AssetExecutionContext, config: TrainRunConfig,
                        finevla: FineVLAResource) -> dg.MaterializeResult:
     from finevla_pipeline.train_data import policy_overrides, train_mixture_policy
 
     keys = context.partition_key.keys_by_dimension
     ratio, head = keys["ratio"], keys["head"]
+    cfg = finevla.config()
+    seeds = cfg.train.trainer_seeds
+    runs, ts = [], None
     with timed() as t:
-        res, ts = train_mixture_policy(finevla.config(), ratio, head, config.preset,
-                                       policy=policy_overrides(config.cameras,
-                                                               config.image_encoder,
-                                                               config.image_size),
-                                       train=_overrides(config), resume=config.resume,
-                                       progress=False)
-    context.log.info(f"policy {ratio}/{head}: {res.steps} steps, train loss "
-                     f"{res.train_loss:.4f}, val {res.val_loss}, {res.steps_per_s:.1f} steps/s")
-    return dg.MaterializeResult(metadata={
-        "path": dg.MetadataValue.path(str(res.out_dir)),
-        "preset": config.preset, "params": res.params, "steps": res.steps,
-        "train_loss": res.train_loss, "val_loss": res.val_loss if res.val_loss is not None
-        else float("nan"), "steps_per_s": round(res.steps_per_s, 2),
-        "samples_per_s": round(res.samples_per_s, 1), "seconds": round(t["seconds"], 1),
-        "episodes": len(ts.episodes), "rows": len(ts.rows),
-        "train_episodes": res.train_episodes, "val_episodes": res.val_episodes,
-        "state_dim": ts.state_dim, "action_dim": ts.action_dim,
-        "cameras": ", ".join(ts.cameras) or "none",
-        "loss_plot": dg.MetadataValue.md(_img(res.out_dir / "loss.png"))})
+        for seed in seeds:  # the primary first: an interrupted run has it
+            res, ts = train_mixture_policy(cfg, ratio, head, config.preset, seed=seed,
+                                           policy=policy_overrides(config.cameras,
+                                                                   config.image_encoder,
+                                                                   config.image_size),
+                                           train=_overrides(config), resume=config.resume,
+                                           progress=False, training_set=ts)
+            context.log.info(f"policy {ratio}/{head} seed {seed}: {res.steps} steps, train "
+                             f"loss {res.train_loss:.4f}, val {res.val_loss}, "
+                             f"{res.steps_per_s:.1f} steps/s -> {res.out_dir}")
+            runs.append((seed, res))
+    res = runs[0][1]
+    md = {"path": dg.MetadataValue.path(str(res.out_dir)),
+          "preset": config.preset, "params": res.params, "steps": res.steps,
+          "train_loss": res.train_loss, "val_loss": _nan(res.val_loss),
+          "steps_per_s": round(res.steps_per_s, 2),
+          "samples_per_s": round(res.samples_per_s, 1), "seconds": round(t["seconds"], 1),
+          "episodes": len(ts.episodes), "rows": len(ts.rows),
+          "train_episodes": res.train_episodes, "val_episodes": res.val_episodes,
+          "state_dim": ts.state_dim, "action_dim": ts.action_dim,
+          "cameras": ", ".join(ts.cameras) or "none",
+          "loss_plot": dg.MetadataValue.md(_img(res.out_dir / "loss.png"))}
+    if len(runs) > 1:
+        md |= {"seeds": ", ".join(str(k) for k, _ in runs),
+               "val_loss_by_seed": dg.MetadataValue.json(
+                   {str(k): r.val_loss for k, r in runs}),
+               "train_loss_by_seed": dg.MetadataValue.json(
+                   {str(k): r.train_loss for k, r in runs})}
+    return dg.MaterializeResult(metadata=md)
+
+
+def _nan(x: float | None) -> float:
+    return float("nan") if x is None else x
 
 
 def _img(path) -> str:

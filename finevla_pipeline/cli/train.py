@@ -1,12 +1,13 @@
 """``finevla train``: train one steerable policy on a training mixture.
 
     finevla train --ratio 1:2 --head oft [--preset cpu] [--steps N] [--batch-size B]
-                  [--device cuda] [--threads T] [--resume]
+                  [--device cuda] [--threads T] [--seed K] [--resume]
                   [--camera base_camera --image-encoder small_cnn|efficientnet_lite0
                    --image-size 96]
 
 Writes ``<data_root>/policies/<ratio>/<head>/`` (same as materializing the
-``policy_checkpoints`` partition, without a Dagster run). ``--config PATH`` picks the
+``policy_checkpoints`` partition, without a Dagster run), or with ``--seed K`` other than the
+first of ``train.seeds`` the replicate ``policies/<ratio>/seeds/<K>/<head>/``. ``--config PATH`` picks the
 pipeline config (default: $FINEVLA_CONFIG or finevla.yaml).
 """
 
@@ -34,6 +35,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="cpu (default), cuda, cuda:N, or auto (cuda where torch sees a GPU, "
                         "else cpu)")
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: default)")
+    p.add_argument("--seed", type=int, default=None,
+                   help="trainer seed (default: the first of train.seeds, else train.seed)")
     p.add_argument("--resume", action="store_true", help="continue from train_state.pt")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--camera", action="append", default=[],
@@ -43,7 +46,6 @@ def _parser() -> argparse.ArgumentParser:
                    choices=["", "none", "small_cnn", "efficientnet_lite0"])
     p.add_argument("--image-size", type=int, default=0, help="frame size in px (64-128)")
     return p
-
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -61,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     over = {"steps": a.steps, "batch_size": a.batch_size, "device": a.device,
             "threads": a.threads}
     try:
-        res, ts = train_mixture_policy(cfg, a.ratio, a.head, a.preset,
+        res, ts = train_mixture_policy(cfg, a.ratio, a.head, a.preset, seed=a.seed,
                                        policy=policy_overrides(a.camera, a.image_encoder,
                                                                a.image_size),
                                        train={k: v for k, v in over.items() if v},

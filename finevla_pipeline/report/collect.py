@@ -117,7 +117,8 @@ def mixtures_data(root: Path) -> list[dict[str, Any]]:
 
 
 def eval_data(root: Path) -> list[dict[str, Any]]:
-    """Every ``eval/<ratio>/<head>/summary.json`` in ratio order."""
+    """Every ``eval/<ratio>/<head>/summary.json`` in ratio order, each with its training-run
+    ``replicates`` (the primary first, then ``eval/<ratio>/seeds/<k>/<head>/`` by seed)."""
     out = []
     base = root / "eval"
     for key in RATIO_KEYS:
@@ -126,12 +127,32 @@ def eval_data(root: Path) -> list[dict[str, Any]]:
             continue
         for head_dir in sorted(p for p in d.iterdir()
                                if not p.name.startswith(".") and (p / "summary.json").is_file()):
-            s = json.loads((head_dir / "summary.json").read_text())
-            trials = head_dir / "trials.parquet"
-            out.append({"ratio": key, "head": head_dir.name, "dir": str(head_dir),
-                        "summary": with_decided(s, trials),
-                        "trials": str(trials) if trials.is_file() else None})
+            head = head_dir.name
+            runs = [_run(head_dir, _trainer_seed(root / "policies" / key / head))]
+            seeds = sorted((p for p in (d / "seeds").glob(f"*/{head}")
+                            if p.parent.name.isdigit() and (p / "summary.json").is_file()),
+                           key=lambda p: int(p.parent.name))
+            runs += [_run(p, int(p.parent.name)) for p in seeds]
+            out.append({"ratio": key, "head": head, "dir": str(head_dir),
+                        "summary": runs[0]["summary"], "trials": runs[0]["trials"],
+                        "replicates": runs})
     return out
+
+
+def _run(eval_dir: Path, seed: int | None) -> dict[str, Any]:
+    trials = eval_dir / "trials.parquet"
+    s = json.loads((eval_dir / "summary.json").read_text())
+    return {"seed": seed, "dir": str(eval_dir), "summary": with_decided(s, trials),
+            "trials": str(trials) if trials.is_file() else None}
+
+
+def _trainer_seed(ckpt: Path) -> int | None:
+    """The trainer seed in a checkpoint's config.json (None when it is not there)."""
+    p = ckpt / "config.json"
+    if not p.is_file():
+        return None
+    seed = (json.loads(p.read_text()).get("train") or {}).get("seed")
+    return None if seed is None else int(seed)
 
 
 DECIDED_KEYS = ("S_decided_mean", "S_decided_mean_ci")

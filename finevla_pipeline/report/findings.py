@@ -1,6 +1,7 @@
 """The report's tables and plain-sentence findings, computed from the evaluation summaries:
 the per-factor table (paper's real-robot table shape), the FG:Raw curve's shape and the
-issue's targets (FG-only vs raw-only steerability, raw-only S at 0, best mixture success)."""
+issue's targets (FG-only vs raw-only steerability, raw-only S at 0, best mixture success),
+and the training-run table where a checkpoint has several trainer seeds."""
 
 from __future__ import annotations
 
@@ -84,18 +85,34 @@ def _by(evals: list[dict], head: str) -> dict[str, dict]:
     return {e["ratio"]: e["summary"] for e in evals if e["head"] == head}
 
 
+def runs(e: dict[str, Any]) -> list[dict[str, Any]]:
+    """The training runs (trainer seeds) of one evaluated checkpoint, the primary first."""
+    return e.get("replicates") or [{"seed": None, "summary": e["summary"],
+                                    "trials": e.get("trials")}]
+
+
+def _seed_mean(e: dict[str, Any], mode: str, value) -> float | None:
+    """Mean over the checkpoint's training runs of ``value(group)`` (plain inference)."""
+    xs = [value(g) for r in runs(e) if (g := _group(r["summary"], mode)) is not None]
+    xs = [x for x in xs if _num(x) is not None]
+    return sum(xs) / len(xs) if xs else None
+
+
 def curve_shape(evals: list[dict[str, Any]], head: str) -> str | None:
-    """One sentence on the FG-instruction subgoal score against the ratio for ``head``.
+    """One sentence on the FG-instruction subgoal score against the ratio for ``head`` (the
+    mean over the trainer seeds of each ratio where it has several).
 
     A peak inside the sweep is called an inverted U only when it beats the higher end of
     the sweep beyond chance: by the paired bootstrap over the scenes both checkpoints ran
-    (their ``trials.parquet``), else, without trials tables, when the two 95% intervals do
-    not overlap."""
+    (their ``trials.parquet``; with several trainer seeds, a two-level bootstrap over the
+    seeds and the scenes), else, without trials tables, when the two 95% intervals do not
+    overlap."""
     from finevla_pipeline.mixtures.ratios import RATIO_KEYS
 
-    by = _by(evals, head)
-    pts = [(k, _group(s, "fg")["score_id"]) for k, s in by.items()
-           if _group(s, "fg") is not None]
+    ents = {e["ratio"]: e for e in evals if e["head"] == head}
+    by = {k: e["summary"] for k, e in ents.items()}
+    pts = [(k, v) for k, e in ents.items()
+           if (v := _seed_mean(e, "fg", lambda g: g["score_id"])) is not None]
     pts = sorted(pts, key=lambda p: RATIO_KEYS.index(p[0]))
     if len(pts) < 3:
         return f"{head}: {len(pts)} ratio(s) evaluated, too few to see a curve's shape."
@@ -104,10 +121,13 @@ def curve_shape(evals: list[dict[str, Any]], head: str) -> str | None:
     if best[0] not in (pts[0][0], pts[-1][0]) and best[1] > max(ends):
         end = pts[0] if ends[0] >= ends[1] else pts[-1]
         d = _paired_credit(evals, head, end[0], best[0])
+        n_runs = (len(runs(ents[end[0]])), len(runs(ents[best[0]])))
         if d is not None:
             within = d["lo"] <= 0.0
+            over = (f"{d['scenes']} shared scenes" if n_runs == (1, 1) else
+                    f"{n_runs[0]} + {n_runs[1]} training runs and {d['scenes']} shared scenes")
             why = (f"paired difference {100 * d['diff']:+.1f} [{100 * d['lo']:+.1f}, "
-                   f"{100 * d['hi']:+.1f}] over {d['scenes']} shared scenes")
+                   f"{100 * d['hi']:+.1f}] over {over}")
         else:
             lo, hi = _credit_bound(by[best[0]], "lo"), _credit_bound(by[end[0]], "hi")
             within = lo is not None and hi is not None and lo <= hi
@@ -116,33 +136,71 @@ def curve_shape(evals: list[dict[str, Any]], head: str) -> str | None:
             return (f"{head}: flat at the top, not an inverted U: the FG-instruction score "
                     f"is highest at {best[0]} ({100 * best[1]:.1f}) but not beyond chance "
                     f"above {end[0]} ({100 * end[1]:.1f}; {why}).")
+        seeds = ("one training seed per ratio: the interval covers the scenes, not the "
+                 "training run" if n_runs == (1, 1) else
+                 "the interval covers the training runs and the scenes")
         return (f"{head}: the FG-instruction score peaks inside the sweep at {best[0]} "
                 f"({100 * best[1]:.1f} vs {100 * ends[0]:.1f} at {pts[0][0]} and "
                 f"{100 * ends[1]:.1f} at {pts[-1][0]}; against {end[0]}: {why}): an "
-                "inverted U like the paper's, for these checkpoints (one training seed per "
-                "ratio: the interval covers the scenes, not the training run).")
+                f"inverted U like the paper's, for these checkpoints ({seeds}).")
     return (f"{head}: no inverted U: the best FG-instruction score is at the end of the "
             f"sweep ({best[0]}, {100 * best[1]:.1f}).")
 
 
 def _paired_credit(evals: list[dict[str, Any]], head: str, a: str, b: str) -> dict | None:
     """Subgoal credit of checkpoint ``b`` minus ``a`` (FG instruction, plain inference, ID
-    trials) by the paired bootstrap over shared scenes; None without both trials tables."""
+    trials) by the paired bootstrap over shared scenes, or, where either has several
+    training runs, the two-level bootstrap over runs and scenes (the difference of run
+    means); None without every run's trials table."""
     import polars as pl
 
-    from finevla_policy.eval.stats import id_pair_trials, paired_bootstrap
+    from finevla_policy.eval.stats import id_pair_trials, paired_bootstrap, replicate_bootstrap
 
     paths = _trials_paths(evals, head)
-    if not (paths.get(a) and paths.get(b)):
+    ta, tb = paths.get(a) or [None], paths.get(b) or [None]
+    if None in ta or None in tb:
         return None
-    ta, tb = (id_pair_trials(pl.read_parquet(paths[k]), "fg", 1.0) for k in (a, b))
-    d = paired_bootstrap(ta, tb, "credit")
+    ta, tb = ([id_pair_trials(pl.read_parquet(p), "fg", 1.0) for p in ps] for ps in (ta, tb))
+    if len(ta) == len(tb) == 1:
+        d = paired_bootstrap(ta[0], tb[0], "credit")
+    else:
+        d = replicate_bootstrap(ta, tb, "credit")
     return None if d["n"] == 0 else d
 
 
-def _trials_paths(evals: list[dict[str, Any]], head: str) -> dict[str, str | None]:
-    """ratio -> the checkpoint's trials.parquet (None when it has none), for ``head``."""
-    return {e["ratio"]: e.get("trials") for e in evals if e["head"] == head}
+def _trials_paths(evals: list[dict[str, Any]], head: str) -> dict[str, list[str | None]]:
+    """ratio -> the trials.parquet of each training run (None where a run has none), for
+    ``head``, the primary first."""
+    return {e["ratio"]: [r.get("trials") for r in runs(e)] for e in evals if e["head"] == head}
+
+
+def seed_table(evals: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Checkpoints with several training runs (trainer seeds): per run the FG-instruction
+    success, subgoal score, follow rate and S among decided trials; the mean and the range
+    over runs. Empty when every checkpoint has one run."""
+    out = []
+    for e in evals:
+        rs = runs(e)
+        if len(rs) < 2:
+            continue
+        cells = []
+        for r in rs:
+            g = _group(r["summary"], "fg")
+            if g is None:
+                continue
+            cells.append({"seed": r["seed"], "success": g["id"]["success"]["rate"],
+                          "n": g["id"]["success"]["n"], "score": g["score_id"],
+                          "follow": g["follow_factor_mean"],
+                          "S_decided": decided_cell(g.get("S_decided_mean_ci"))["S"]})
+        if len(cells) < 2:
+            continue
+        row = {"checkpoint": f"{e['ratio']} / {e['head']}", "ratio": e["ratio"],
+               "head": e["head"], "runs": cells}
+        for k in ("success", "score", "follow"):
+            xs = [c[k] for c in cells if _num(c[k]) is not None]
+            row[k] = {"mean": sum(xs) / len(xs), "min": min(xs), "max": max(xs)} if xs else None
+        out.append(row)
+    return out
 
 
 def _credit_bound(summary: dict, side: str) -> float | None:
@@ -157,9 +215,19 @@ def targets(evals: list[dict[str, Any]], head: str) -> list[dict[str, Any]]:
     out = []
     fg, raw = by.get("fg_only"), by.get("raw_only")
     if fg and raw and _group(fg, "fg") and _group(raw, "fg"):
-        d = _group(fg, "fg")["follow_factor_mean"] - _group(raw, "fg")["follow_factor_mean"]
+        ents = {e["ratio"]: e for e in evals if e["head"] == head}
+        follow = {k: [g["follow_factor_mean"] for r in runs(ents[k])
+                      if (g := _group(r["summary"], "fg")) is not None]
+                  for k in ("fg_only", "raw_only")}
+        d = (sum(follow["fg_only"]) / len(follow["fg_only"])
+             - sum(follow["raw_only"]) / len(follow["raw_only"]))
+        value = f"{100 * d:+.1f} points"
+        if max(len(v) for v in follow.values()) > 1:
+            value += (" (mean over training runs: fg_only "
+                      + ", ".join(f"{100 * x:.1f}" for x in follow["fg_only"]) + "; raw_only "
+                      + ", ".join(f"{100 * x:.1f}" for x in follow["raw_only"]) + ")")
         out.append({"target": "FG-only beats raw-only on factor follow rate by >= 30 points",
-                    "value": f"{100 * d:+.1f} points", "passed": bool(d >= 0.30)})
+                    "value": value, "passed": bool(d >= 0.30)})
         out += _decided_diff(evals, head)
     if raw and _group(raw, "fg"):
         out += _zero_targets(_group(raw, "fg"))
@@ -204,7 +272,7 @@ def _decided_diff(evals: list[dict[str, Any]], head: str) -> list[dict[str, Any]
 
     from finevla_policy.eval.stats import paired_bootstrap_decided
 
-    paths = _trials_paths(evals, head)
+    paths = {k: v[0] for k, v in _trials_paths(evals, head).items()}  # the primary runs
     if not (paths.get("fg_only") and paths.get("raw_only")):
         return []
     d = paired_bootstrap_decided(pl.read_parquet(paths["raw_only"]),
@@ -216,6 +284,9 @@ def _decided_diff(evals: list[dict[str, Any]], head: str) -> list[dict[str, Any]
                  f", {d['scenes']} shared scenes; P(diff <= 0) = {d['p_le_0']:.2f}")
         if d["excluded"]:
             value += " (without " + ", ".join(e["task_name"] for e in d["excluded"]) + ")"
+    if any(len(runs(e)) > 1 for e in evals if e["head"] == head
+           and e["ratio"] in ("fg_only", "raw_only")):
+        value += "; the first trainer seed of each"
     return [{"target": "FG-only minus raw-only in S among decided trials (FG instruction, "
                        "paired bootstrap over shared scenes; stated, not a target)",
              "metric": "S_decided", "value": value, "passed": None}]

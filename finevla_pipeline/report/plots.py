@@ -105,9 +105,28 @@ def curve_series(evals: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
+def seed_points(evals: list[dict[str, Any]], head: str) -> tuple[list[int], list[float]]:
+    """FG-instruction success of every training run of ``head``'s checkpoints that have
+    several trainer seeds: (ratio index, rate) pairs."""
+    xs, ys = [], []
+    for e in evals:
+        reps = e.get("replicates") or []
+        if e["head"] != head or len(reps) < 2:
+            continue
+        for r in reps:
+            g = next((g for g in r["summary"]["groups"]
+                      if g["mode"] == "fg" and g["guidance"] == 1.0), None)
+            if g is not None:
+                xs.append(RATIO_KEYS.index(e["ratio"]))
+                ys.append(g["id"]["success"]["rate"])
+    return xs, ys
+
+
 def curve_figure(evals: list[dict[str, Any]]) -> str | None:
     """Success (FG and raw instruction), steerability S and S among decided trials (offset
-    a little to the right, dashed) against the FG:Raw ratio, each with its 95% interval."""
+    a little to the right, dashed) against the FG:Raw ratio, each with its 95% interval (of
+    the primary training run); crosses, a little to the left: the FG success of each
+    trainer seed where a checkpoint has several."""
     heads = sorted({e["head"] for e in evals})
     if not heads:
         return None
@@ -121,13 +140,21 @@ def curve_figure(evals: list[dict[str, Any]]) -> str | None:
             ax.errorbar(np.asarray(c["x"]) + st.pop("dx", 0.0), c["y"],
                         yerr=np.clip(np.nan_to_num(c["err"]), 0, None), capsize=3,
                         label=c["label"], **st)  # a percentile interval may sit off its point
+        sx, sy = seed_points(evals, head)
+        if sx:
+            ax.scatter(np.asarray(sx) - 0.12, sy, marker="x", s=18, color="0.35", zorder=3,
+                       label="success, FG instruction, each trainer seed")
         ax.set_xticks(range(len(RATIO_KEYS)), RATIO_KEYS, fontsize=8)
         ax.set_ylim(-1.05, 1.05)
         ax.axhline(0, color="grey", lw=0.5)
         ax.set_title(f"head: {head}", fontsize=10)
         ax.set_xlabel("FG:Raw")
-    handles, labels = axes[0][0].get_legend_handles_labels()
-    fig.legend(handles, labels, fontsize=7, loc="lower center", ncols=4)  # below, off the data
+    legend = {}  # every label once, from whichever panel has it
+    for ax in axes[0]:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            legend.setdefault(lab, h)
+    fig.legend(list(legend.values()), list(legend), fontsize=7, loc="lower center",
+               ncols=4)  # below, off the data
     fig.tight_layout(rect=(0, 0.08, 1, 1))
     return _fig_uri(fig)
 

@@ -58,6 +58,7 @@ def analysis(r: dict[str, Any]) -> dict[str, Any]:
     heads = sorted({e["head"] for e in r["evaluations"]})
     return {"table": findings.steer_table(r["evaluations"]),
             "factor_table": findings.factor_table(r["evaluations"]),
+            "seed_table": findings.seed_table(r["evaluations"]),
             "shapes": [s for h in heads if (s := findings.curve_shape(r["evaluations"], h))],
             "targets": [{"head": h, **t} for h in heads
                         for t in findings.targets(r["evaluations"], h)]}

@@ -1,7 +1,7 @@
 """Statistics of a trial table: Wilson intervals, steerability S per pair, the per-factor
 table (ID average, OOD, all-tasks average), S among decided trials with a cluster bootstrap
 interval over scene seeds, and paired bootstraps between checkpoints (of any metric, and of
-S among decided trials).
+S among decided trials; over scenes and over the trainer seeds of each checkpoint).
 
 Trial tables are the frames of :func:`finevla_policy.eval.runner.trials_frame`.
 """
@@ -339,6 +339,56 @@ def paired_bootstrap(a: pl.DataFrame, b: pl.DataFrame, metric: str = "followed",
     lo, hi = np.quantile(boot, [0.025, 0.975])
     return {"diff": float(s.sum() / m.sum()), "lo": float(lo), "hi": float(hi),
             "n": int(j.height), "scenes": len(s), "p_le_0": float((boot <= 0).mean())}
+
+
+def replicate_bootstrap(a: list[pl.DataFrame], b: list[pl.DataFrame], metric: str = "credit",
+                        n_boot: int = 2000, seed: int = 0) -> dict:
+    """Difference of checkpoint means over training runs, ``mean_j(b_j) - mean_i(a_i)`` of
+    ``metric``, where ``a`` and ``b`` hold one trial table per trainer seed of two checkpoints
+    (e.g. two FG:Raw ratios) and each run's mean is over the trials that every run of both
+    ran (same task, variant, scene, mode, guidance). Interval: a two-level bootstrap, each
+    resample draws the runs of each side with replacement (the training run's variance) and
+    the shared scenes (task, episode) once for all runs (paired); 95% percentile interval,
+    the share of resamples with diff <= 0, and each run's own mean. With one run per side it
+    is :func:`paired_bootstrap`'s scene bootstrap."""
+    nan = float("nan")
+    out = {"diff": nan, "lo": nan, "hi": nan, "n": 0, "scenes": 0, "runs_a": len(a),
+           "runs_b": len(b), "p_le_0": nan, "per_run_a": [], "per_run_b": []}
+    frames = list(a) + list(b)
+    if not a or not b:
+        return out
+    keys = frames[0].select(KEY).unique()
+    for f in frames[1:]:
+        keys = keys.join(f.select(KEY).unique(), on=KEY)
+    if keys.height == 0:
+        return out
+    keys = keys.sort(KEY)
+    scene = keys.select(["task", "episode"]).unique().sort(["task", "episode"]).with_row_index("s")
+    sums = []
+    for f in frames:
+        j = keys.join(f.select(KEY + [metric]).unique(subset=KEY, keep="first"), on=KEY,
+                      how="left").join(scene, on=["task", "episode"])
+        g = (j.group_by("s").agg(pl.col(metric).cast(pl.Float64).sum().alias("v"),
+                                 pl.len().alias("m")).sort("s"))
+        sums.append(g["v"].to_numpy())
+        m = g["m"].to_numpy().astype(float)
+    tot = np.stack(sums)  # (runs, scenes)
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, tot.shape[1], size=(n_boot, tot.shape[1]))
+    run_means = tot[:, idx].sum(axis=2) / m[idx].sum(axis=1)  # (runs, n_boot)
+    na = len(a)
+    cols = np.arange(n_boot)[:, None]
+    pick_a = rng.integers(0, na, size=(n_boot, na))
+    pick_b = rng.integers(0, len(b), size=(n_boot, len(b)))
+    boot = (run_means[na:][pick_b, cols].mean(axis=1)
+            - run_means[:na][pick_a, cols].mean(axis=1))
+    own = tot.sum(axis=1) / m.sum()
+    lo, hi = np.quantile(boot, [0.025, 0.975])
+    return out | {"diff": float(own[na:].mean() - own[:na].mean()), "lo": float(lo),
+                  "hi": float(hi), "n": int(keys.height), "scenes": int(tot.shape[1]),
+                  "p_le_0": float((boot <= 0).mean()),
+                  "per_run_a": [float(x) for x in own[:na]],
+                  "per_run_b": [float(x) for x in own[na:]]}
 
 
 def id_pair_trials(df: pl.DataFrame, mode: str, guidance: float) -> pl.DataFrame:

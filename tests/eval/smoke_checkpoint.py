@@ -41,14 +41,15 @@ def scripted_training_set(adapter, tasks=("color",), episodes: int = 2,
 
 
 def train_smoke_checkpoint(out_dir: Path, adapter, head: str = "oft",
-                           image_encoder: str = "none", **kw) -> Path:
-    """``cameras=(...)`` in ``kw`` trains the camera path with ``image_encoder``."""
+                           image_encoder: str = "none", seed: int = 0, **kw) -> Path:
+    """``cameras=(...)`` in ``kw`` trains the camera path with ``image_encoder``; ``seed``
+    is the trainer seed."""
     import dataclasses
 
     from finevla_policy.config import preset
     from finevla_policy.train import train_policy
 
-    pcfg, tcfg = preset("smoke", head)
+    pcfg, tcfg = preset("smoke", head, None, {"seed": seed})
     if kw.get("cameras"):
         pcfg = dataclasses.replace(pcfg, cameras=list(kw["cameras"]), image_encoder=image_encoder,
                                    image_size=kw.get("image_size", 64))

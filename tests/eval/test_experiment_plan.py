@@ -57,3 +57,27 @@ def test_run_order_keeps_unlisted_ratios_and_the_fg_set_reaches_the_config(tmp_p
         cfg = yaml.safe_load(mod.write_config(args).read_text())
         assert cfg["train"]["fg_set"] == fg_set
     assert mod._parser().parse_args([]).fg_set == "verified"
+
+
+def test_seeds_reach_the_config_and_every_run_marks_its_stage(tmp_path):
+    mod = _script()
+    args = mod._parser().parse_args(["--out", str(tmp_path), "--ratios", "fg_only",
+                                     "--heads", "flow", "--seeds", "0,1,2"])
+    cfg = yaml.safe_load(mod.write_config(args).read_text())
+    assert cfg["train"]["seeds"] == [0, 1, 2]
+    root = tmp_path / "data"
+    train, ev = (next(s for s in mod.plan(args, root, "sim") if s.kind == k)
+                 for k in ("train", "evaluate"))
+    assert train.outputs == (root / "policies/fg_only/flow", root / "policies/fg_only/seeds/1/flow",
+                             root / "policies/fg_only/seeds/2/flow")
+    assert ev.outputs[-1] == root / "eval/fg_only/seeds/2/flow/summary.json"
+    for p in ev.outputs[:2]:  # two of three evaluations written: the stage is not done
+        p.parent.mkdir(parents=True)
+        p.write_text("{}")
+    assert not mod.is_done(ev)
+    ev.outputs[2].parent.mkdir(parents=True)
+    ev.outputs[2].write_text("{}")
+    assert mod.is_done(ev)
+    one = mod._parser().parse_args(["--out", str(tmp_path / "one")])
+    assert "seeds" not in yaml.safe_load(mod.write_config(one).read_text())["train"]
+    assert all(len(s.outputs) <= 1 for s in mod.plan(one, root, "sim"))

@@ -118,3 +118,41 @@ def test_steerability_among_decided_trials():
     (g,) = summarize(s)["groups"]
     assert g["S_decided_mean"] == pytest.approx(1.0)
     assert g["tasks"][0]["steerability_decided"]["S"] == pytest.approx(1.0)
+
+
+def _credit_trials(credit: np.ndarray) -> pl.DataFrame:
+    """One colour task, scenes of two trials (red, blue) with the given subgoal credit."""
+    n = len(credit)
+    return pl.DataFrame({"task": ["FineVLA-Color-v1"] * n, "variant": ["red", "blue"] * (n // 2),
+                         "episode": np.repeat(np.arange(n // 2), 2), "mode": ["fg"] * n,
+                         "guidance": [1.0] * n, "credit": credit.astype(float)})
+
+
+def test_replicate_bootstrap_covers_the_training_run():
+    from finevla_policy.eval.stats import replicate_bootstrap
+
+    rng = np.random.default_rng(3)
+    base = rng.uniform(0.2, 0.6, 200)  # 100 scenes
+    a = [_credit_trials(base), _credit_trials(base)]
+    # one run per side: the same point as the paired scene bootstrap, a similar interval
+    one = replicate_bootstrap(a[:1], [_credit_trials(base + 0.1)], "credit")
+    ref = paired_bootstrap(a[0], _credit_trials(base + 0.1), "credit")
+    assert one["diff"] == pytest.approx(ref["diff"]) == pytest.approx(0.1)
+    assert one["scenes"] == ref["scenes"] == 100 and one["n"] == 200
+    # every seed of b does 10 points better in every scene: recovered, and beyond chance
+    same = replicate_bootstrap(a, [_credit_trials(base + 0.1)] * 3, "credit")
+    assert same["diff"] == pytest.approx(0.1) and same["lo"] == pytest.approx(0.1)
+    assert same["p_le_0"] == 0.0 and same["runs_b"] == 3
+    # one lucky seed (+30 points), one unlucky (-25): seed 0 alone looks certain, the runs
+    # together are a coin flip, and the interval says so
+    lucky, unlucky = _credit_trials(base + 0.3), _credit_trials(base - 0.25)
+    alone = paired_bootstrap(a[0], lucky, "credit")
+    assert alone["lo"] > 0.25
+    both = replicate_bootstrap(a, [lucky, unlucky], "credit")
+    assert both["diff"] == pytest.approx(0.025)
+    assert both["lo"] < 0 < both["hi"] and both["hi"] - both["lo"] > 0.4
+    assert both["per_run_b"] == pytest.approx([base.mean() + 0.3, base.mean() - 0.25])
+    # only the trials every run ran count (a run with fewer scenes trims the others)
+    short = replicate_bootstrap(a, [lucky.head(100), unlucky], "credit")
+    assert short["scenes"] == 50 and short["n"] == 100
+    assert replicate_bootstrap([], [lucky], "credit")["n"] == 0

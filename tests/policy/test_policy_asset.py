@@ -146,3 +146,40 @@ def test_policy_asset_missing_mixture_fails_clearly(sim_root):
     rc = {"ops": {"policy_checkpoints": {"config": {"preset": "smoke"}}}}
     with pytest.raises(Exception, match=r"mixtures/4:1/manifest.parquet: not found"):
         _materialize(cfg, [policy_checkpoints], key, rc)
+
+
+def test_trainer_seeds_train_replicates_beside_the_primary(sim_root, tmp_path):
+    # train.seeds [0, 3]: the primary (seed 0) is where a one-seed run puts it, bit-identical
+    # to it; seed 3 is a different training run of the same mixture in seeds/3/
+    from safetensors.numpy import load_file
+
+    from finevla_pipeline.assets.mixtures import training_mixtures
+    from finevla_pipeline.assets.train import policy_checkpoints
+
+    cfg, root = sim_root
+    _materialize(cfg, [training_mixtures], "raw_only")
+    key = dg.MultiPartitionKey({"ratio": "raw_only", "head": "flow"})
+    rc = {"ops": {"policy_checkpoints": {"config": {"preset": "smoke", "threads": 1}}}}
+    primary = root / "policies" / "raw_only" / "flow"
+    _materialize(cfg, [training_mixtures, policy_checkpoints], key, rc)
+    one_seed = load_file(primary / "model.safetensors")
+    seeded = tmp_path / "seeds.yaml"
+    conf = yaml.safe_load(cfg.read_text())
+    seeded.write_text(yaml.safe_dump({**conf, "train": {**conf["train"], "seeds": [0, 3]}}))
+    res = _materialize(seeded, [training_mixtures, policy_checkpoints], key, rc)
+    md = res.asset_materializations_for_node("policy_checkpoints")[0].metadata
+    assert md["seeds"].value == "0, 3" and set(md["val_loss_by_seed"].value) == {"0", "3"}
+    other = root / "policies" / "raw_only" / "seeds" / "3" / "flow"
+    assert json.loads((other / "config.json").read_text())["train"]["seed"] == 3
+    again, rep = load_file(primary / "model.safetensors"), load_file(other / "model.safetensors")
+    assert all(np.array_equal(one_seed[k], again[k]) for k in one_seed)
+    assert any(not np.array_equal(again[k], rep[k]) for k in again)
+    # finevla train --seed K writes the same replicate layout
+    env = {**os.environ, "FINEVLA_CONFIG": str(seeded), "DAGSTER_HOME": str(tmp_path / "dh")}
+    run = subprocess.run([str(Path(sys.executable).with_name("finevla")), "train", "--ratio",
+                          "raw_only", "--head", "flow", "--preset", "smoke", "--steps", "4",
+                          "--threads", "1", "--quiet", "--seed", "5"], env=env,
+                         capture_output=True, text=True, timeout=600, check=False)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert json.loads(run.stdout.strip().splitlines()[-1])["out"] == str(
+        root / "policies" / "raw_only" / "seeds" / "5" / "flow")

@@ -113,3 +113,15 @@ def build_data_root(root: Path) -> Path:
                   "ci_low": [0.77, 0.14], "ci_high": [0.96, 0.4]}).write_parquet(
         root / "bench" / "scores.parquet")
     return root
+
+
+def add_training_run(root: Path, ratio: str, head: str, seed: int, follow_p: float,
+                     success_p: float) -> Path:
+    """A further trainer seed's evaluation folder (``eval/<ratio>/seeds/<seed>/<head>/``,
+    the layout of ``policy_evaluations`` with ``train.seeds``) from hand-made trials."""
+    out = root / "eval" / ratio / "seeds" / str(seed) / head
+    out.mkdir(parents=True)
+    t = _trials(follow_p, success_p, np.random.default_rng(10 + seed))
+    t.write_parquet(out / "trials.parquet")
+    (out / "summary.json").write_text(json.dumps(summarize(t)))
+    return out

@@ -7,7 +7,7 @@ import json
 
 import numpy as np
 import polars as pl
-from report_fixture import build_data_root
+from report_fixture import add_training_run, build_data_root
 
 from finevla_pipeline.report import findings, plots
 from finevla_pipeline.report.collect import collect
@@ -197,3 +197,71 @@ def test_curve_shape_pairs_the_scenes(tmp_path):
     noisy = base + rng.choice([-0.3, 0.32], 100)  # a higher mean, by chance
     flat = findings.curve_shape(ev(noisy), "oft")
     assert noisy.mean() > base.mean() and "flat at the top, not an inverted U" in flat
+
+
+def test_training_runs_are_read_tabled_and_drawn(tmp_path):
+    root = build_data_root(tmp_path / "data")
+    for seed, fp in ((1, 0.6), (2, 0.95)):
+        add_training_run(root, "fg_only", "flow", seed, fp, 0.7)
+    (root / "policies" / "fg_only" / "flow").mkdir(parents=True)
+    (root / "policies" / "fg_only" / "flow" / "config.json").write_text(
+        json.dumps({"train": {"seed": 0}}))
+    r = collect(root, ["sim"])
+    ev = {(e["ratio"], e["head"]): e for e in r["evaluations"]}
+    assert len(r["evaluations"]) == 6  # the seeds/ folders are runs of a checkpoint, not checkpoints
+    reps = ev[("fg_only", "flow")]["replicates"]
+    assert [x["seed"] for x in reps] == [0, 1, 2]
+    assert reps[0]["summary"] is ev[("fg_only", "flow")]["summary"]
+    assert [x["seed"] for x in ev[("fg_only", "oft")]["replicates"]] == [None]
+    rep = json.loads(write_report(r, tmp_path / "report")["json"].read_text())
+    (row,) = rep["seed_table"]
+    assert row["checkpoint"] == "fg_only / flow" and [c["seed"] for c in row["runs"]] == [0, 1, 2]
+    fg = [next(g for g in x["summary"]["groups"] if g["mode"] == "fg") for x in reps]
+    rates = [g["id"]["success"]["rate"] for g in fg]
+    assert row["success"]["mean"] == np.mean(rates) and row["success"]["max"] == max(rates)
+    html = (tmp_path / "report" / "index.html").read_text()
+    assert "Training runs: the same mixture, other trainer seeds" in html
+    xs, ys = plots.seed_points(r["evaluations"], "flow")
+    assert xs == [6, 6, 6] and ys == rates and plots.seed_points(r["evaluations"], "oft") == ([], [])
+    follow = next(t for t in rep["targets"] if t["head"] == "flow" and "follow rate" in t["target"])
+    per_run = ", ".join(f"{100 * g['follow_factor_mean']:.1f}" for g in fg)
+    assert f"(mean over training runs: fg_only {per_run}; raw_only" in follow["value"]
+
+
+def test_curve_shape_over_training_runs(tmp_path):
+    # a peak that one seed shows and another seed reverses is not an inverted U; a peak that
+    # every seed shows is, and the sentence says which interval it is
+    rng = np.random.default_rng(0)
+    base = rng.uniform(0.2, 0.6, 100)
+
+    def run(name: str, credit: np.ndarray, seed: int) -> dict:
+        n = len(credit)
+        t = pl.DataFrame({"task": ["FineVLA-Color-v1"] * n, "variant": ["red", "blue"] * (n // 2),
+                          "episode": np.repeat(np.arange(n // 2), 2), "mode": ["fg"] * n,
+                          "guidance": [1.0] * n, "ood": [False] * n, "error": [None] * n,
+                          "pair": ["red|blue"] * n, "credit": credit.astype(float)})
+        p = tmp_path / f"{name}_{seed}.parquet"
+        t.write_parquet(p)
+        return {"seed": seed, "trials": str(p), "summary": {"groups": [
+            {"mode": "fg", "guidance": 1.0, "score_id": float(credit.mean()),
+             "follow_factor_mean": 0.5, "id": {"success": {"rate": 0.5, "n": n},
+                                               "credit": {"mean": float(credit.mean()),
+                                                          "lo": 0.0, "hi": 1.0}}}]}}
+
+    def ev(peak_runs: list[np.ndarray]):
+        rows = {"raw_only": [base * 0.5], "1:1": peak_runs, "fg_only": [base, base]}
+        out = []
+        for k, cs in rows.items():
+            reps = [run(k, c, i) for i, c in enumerate(cs)]
+            out.append({"ratio": k, "head": "flow", "summary": reps[0]["summary"],
+                        "trials": reps[0]["trials"], "replicates": reps})
+        return out
+
+    one_seed = ev([base + 0.2, base - 0.15])  # seed 0 alone: +20 in every scene
+    flat = findings.curve_shape(one_seed, "flow")
+    assert "flat at the top, not an inverted U" in flat
+    assert "over 2 + 2 training runs and 50 shared scenes" in flat and "+2.5" in flat
+    every = findings.curve_shape(ev([base + 0.1, base + 0.12]), "flow")
+    assert "an inverted U like the paper's" in every
+    assert "the interval covers the training runs and the scenes" in every
+    assert len(findings.seed_table(one_seed)) == 2  # 1:1 and fg_only have two runs
