@@ -183,9 +183,10 @@ class SteerableModel(nn.Module):
         self.head = make_head(cfg.head, cfg.head_options, d, cfg.chunk_len, cfg.action_dim)
 
     def encode(self, batch: Batch, drop: torch.Tensor | None = None) -> TrunkOutput:
-        """Trunk outputs; ``drop`` (Bool[B]) swaps in the null instruction."""
+        """Trunk outputs; ``drop`` (Bool[B]) swaps in the null instruction (applied to every
+        row, a no-op where False: no host sync to ask whether any row drops)."""
         text, mask, pooled = batch.text, batch.text_mask, batch.pooled
-        if drop is not None and bool(drop.any()):
+        if drop is not None:
             text, mask, pooled = self._apply_null(text, mask, pooled, drop)
         b = batch.state.shape[0]
         null_at = ~mask.any(dim=1)  # rows that are the null instruction

@@ -5,18 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from finevla_policy.data import EpisodeArrays, ManifestRow, TrainingSet
-
-
-def opposite_instructions_set(n_frames: int = 12) -> TrainingSet:
-    """Two episodes in the *same* states; "push the cube to the left" goes -1 on both
-    action dims, "push the cube to the right" goes +1 (steerability in miniature)."""
-    state = np.tile(np.array([[0.2, -0.1, 0.5]], np.float32), (n_frames, 1))
-    state = state + np.linspace(0, 0.1, n_frames, dtype=np.float32)[:, None]
-    left = np.full((n_frames, 2), -1.0, np.float32)
-    eps = [EpisodeArrays("toy/0", state, left), EpisodeArrays("toy/1", state.copy(), -left)]
-    rows = [ManifestRow(0, "push the cube to the left", 0.5, "fg"),
-            ManifestRow(1, "push the cube to the right", 0.5, "fg")]
-    return TrainingSet(eps, rows, {"proprio": [0, 2], "object": [2, 3]}, ["a0", "a1"], "toy")
+from finevla_policy.toy import opposite_instructions_set  # noqa: F401 (the tests' import)
 
 
 def smooth_set(n_eps: int = 3, n_frames: int = 16, seed: int = 0) -> TrainingSet:
