@@ -23,7 +23,6 @@ run is one command: docs/training.md "Devices".
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import tempfile
 import time
