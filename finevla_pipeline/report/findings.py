@@ -286,7 +286,7 @@ def _decided_diff(evals: list[dict[str, Any]], head: str) -> list[dict[str, Any]
             value += " (without " + ", ".join(e["task_name"] for e in d["excluded"]) + ")"
     if any(len(runs(e)) > 1 for e in evals if e["head"] == head
            and e["ratio"] in ("fg_only", "raw_only")):
-        value += "; the first trainer seed of each"
+        value += " (first trainer seed of each end only)"
     return [{"target": "FG-only minus raw-only in S among decided trials (FG instruction, "
                        "paired bootstrap over shared scenes; stated, not a target)",
              "metric": "S_decided", "value": value, "passed": None}]

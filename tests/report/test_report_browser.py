@@ -8,7 +8,7 @@ import os
 from pathlib import Path
 
 import pytest
-from report_fixture import build_data_root
+from report_fixture import add_training_run, build_data_root
 
 from finevla_pipeline.report.collect import collect
 from finevla_pipeline.report.render import write_report
@@ -32,6 +32,7 @@ def test_report_renders_in_chromium(tmp_path):
     from playwright.sync_api import sync_playwright
 
     root = build_data_root(tmp_path / "data")
+    add_training_run(root, "fg_only", "flow", 1, 0.6, 0.7)  # a second trainer seed
     write_report(collect(root, ["sim"]), root / "report")
     srv, url = serve_in_thread(root / "report")
     os.environ.setdefault("PLAYWRIGHT_BROWSERS_PATH", "0")
@@ -58,6 +59,7 @@ def test_report_renders_in_chromium(tmp_path):
             per_factor = page.locator("section#steerability table.factors tr").count()
             metrics = page.locator("section#mixtures tr[data-metric]").evaluate_all(
                 "rows => rows.map(r => r.dataset.metric)")
+            seed_rows = page.locator("section#mixtures table.seeds tr").all_inner_texts()
             ARTIFACTS.mkdir(exist_ok=True)
             page.screenshot(path=str(ARTIFACTS / "report.png"), full_page=True)
             browser.close()
@@ -72,3 +74,6 @@ def test_report_renders_in_chromium(tmp_path):
     assert per_factor == 13
     assert metrics.count("S") == 2 and metrics.count("S_decided") == 4  # 2 heads x (zero, diff)
     assert all(u.startswith(("http://127.0.0.1:", "data:")) for u in requests)
+    # the training-run table: header, the two runs of fg_only / flow, their mean [range]
+    assert len(seed_rows) == 4 and "fg_only / flow" in seed_rows[1], seed_rows
+    assert "mean [range]" in seed_rows[3]
