@@ -153,9 +153,11 @@ def curve_figure(evals: list[dict[str, Any]]) -> str | None:
     for ax in axes[0]:
         for h, lab in zip(*ax.get_legend_handles_labels()):
             legend.setdefault(lab, h)
+    ncols = 4 if len(heads) > 1 else 2  # one panel is narrower: fewer columns, more rows
+    rows = -(-len(legend) // ncols)
     fig.legend(list(legend.values()), list(legend), fontsize=7, loc="lower center",
-               ncols=4)  # below, off the data
-    fig.tight_layout(rect=(0, 0.08, 1, 1))
+               ncols=ncols)  # below, off the data
+    fig.tight_layout(rect=(0, 0.045 * rows + 0.015, 1, 1))
     return _fig_uri(fig)
 
 
