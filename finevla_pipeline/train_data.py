@@ -222,6 +222,25 @@ def replicate_dirs(tree: str | os.PathLike[str], ratio: str, head: str,
     return [(k, replicate_dir(tree, ratio, head, k, seeds)) for k in seeds]
 
 
+def trainer_seed(ckpt: str | os.PathLike[str]) -> int | None:
+    """The trainer seed recorded in a checkpoint folder's ``config.json`` (None without one)."""
+    p = Path(ckpt) / "config.json"
+    if not p.is_file():
+        return None
+    seed = (json.loads(p.read_text()).get("train") or {}).get("seed")
+    return None if seed is None else int(seed)
+
+
+def check_trainer_seed(ckpt: str | os.PathLike[str], seed: int) -> None:
+    """A checkpoint folder that holds another seed's run is an error, not a replicate: the
+    first of ``train.seeds`` decides which run lives in ``policies/<ratio>/<head>/``."""
+    got = trainer_seed(ckpt)
+    if got is not None and got != seed:
+        raise ValueError(f"{ckpt}: holds the run of trainer seed {got}, but train.seeds puts "
+                         f"seed {seed} here (the first of train.seeds is the primary, in "
+                         "policies/<ratio>/<head>/); reorder train.seeds or move the folder")
+
+
 def train_mixture_policy(cfg: Config, ratio: str, head: str, preset_name: str = "cpu", *,
                          seed: int | None = None, policy: dict | None = None,
                          train: dict | None = None, resume: bool = False,
@@ -239,6 +258,8 @@ def train_mixture_policy(cfg: Config, ratio: str, head: str, preset_name: str = 
     seed = seeds[0] if seed is None else int(seed)
     base = policy_dir(cfg.root, ratio, head)  # validates the ratio and the head
     out = replicate_dir(base.parent.parent, base.parent.name, head, seed, seeds)
+    if resume:
+        check_trainer_seed(out, seed)
     pcfg, tcfg = preset(preset_name, head, policy, {**(train or {}), "seed": seed})
     ts = training_set or build_training_set(cfg.root, cfg, ratio, cameras=pcfg.cameras,
                                             image_size=pcfg.image_size)

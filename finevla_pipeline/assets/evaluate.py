@@ -133,7 +133,7 @@ def _tasks(src, rc: EvalRunConfig) -> list[str]:
                       "Wilson intervals, S per pair; trials.parquet + summary + videos.")
 def policy_evaluations(context: dg.AssetExecutionContext, config: EvalRunConfig,
                        finevla: FineVLAResource) -> dg.MaterializeResult:
-    from finevla_pipeline.train_data import replicate_dirs
+    from finevla_pipeline.train_data import check_trainer_seed, replicate_dirs
     from finevla_policy.eval.suite import evaluate_checkpoint, policy_factory
 
     cfg, root = finevla.config_and_root()
@@ -147,6 +147,7 @@ def policy_evaluations(context: dg.AssetExecutionContext, config: EvalRunConfig,
             raise FileNotFoundError(f"{ckpt}: no checkpoint of trainer seed {seed} (train.seeds "
                                     f"{seeds}); materialize policy_checkpoints partition "
                                     f"{head}|{ratio} first")
+        check_trainer_seed(ckpt, seed)
     src = eval_source(cfg, config.source or _checkpoint_source(ckpts[0][1], cfg))
     tasks = _tasks(src, config)
     prompts = _fg_prompts(root.root, ratio, src.name, tasks, config.fg_prompts)

@@ -1,8 +1,9 @@
 """Policy training asset: ``policy_checkpoints``, multi-partitioned ratio x head (7 x 2),
 downstream of ``training_mixtures``, writing ``policies/<ratio>/<head>/`` (model.safetensors,
 config.json, normalization.json, loss.csv, loss.png, train_state.pt) for the first of
-``train.seeds`` and ``policies/<ratio>/seeds/<k>/<head>/`` for each further trainer seed. The model and trainer
-are ``finevla_policy``; the TrainingSet comes from ``finevla_pipeline.train_data``.
+``train.seeds`` and ``policies/<ratio>/seeds/<k>/<head>/`` for each further trainer seed.
+The model and trainer are ``finevla_policy``; the TrainingSet comes from
+``finevla_pipeline.train_data``.
 """
 
 # no "from __future__ import annotations": Dagster reads the run-config annotation

@@ -119,6 +119,8 @@ def mixtures_data(root: Path) -> list[dict[str, Any]]:
 def eval_data(root: Path) -> list[dict[str, Any]]:
     """Every ``eval/<ratio>/<head>/summary.json`` in ratio order, each with its training-run
     ``replicates`` (the primary first, then ``eval/<ratio>/seeds/<k>/<head>/`` by seed)."""
+    from finevla_pipeline.train_data import trainer_seed
+
     out = []
     base = root / "eval"
     for key in RATIO_KEYS:
@@ -128,7 +130,7 @@ def eval_data(root: Path) -> list[dict[str, Any]]:
         for head_dir in sorted(p for p in d.iterdir()
                                if not p.name.startswith(".") and (p / "summary.json").is_file()):
             head = head_dir.name
-            runs = [_run(head_dir, _trainer_seed(root / "policies" / key / head))]
+            runs = [_run(head_dir, trainer_seed(root / "policies" / key / head))]
             seeds = sorted((p for p in (d / "seeds").glob(f"*/{head}")
                             if p.parent.name.isdigit() and (p / "summary.json").is_file()),
                            key=lambda p: int(p.parent.name))
@@ -144,15 +146,6 @@ def _run(eval_dir: Path, seed: int | None) -> dict[str, Any]:
     s = json.loads((eval_dir / "summary.json").read_text())
     return {"seed": seed, "dir": str(eval_dir), "summary": with_decided(s, trials),
             "trials": str(trials) if trials.is_file() else None}
-
-
-def _trainer_seed(ckpt: Path) -> int | None:
-    """The trainer seed in a checkpoint's config.json (None when it is not there)."""
-    p = ckpt / "config.json"
-    if not p.is_file():
-        return None
-    seed = (json.loads(p.read_text()).get("train") or {}).get("seed")
-    return None if seed is None else int(seed)
 
 
 DECIDED_KEYS = ("S_decided_mean", "S_decided_mean_ci")

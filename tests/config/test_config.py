@@ -118,3 +118,14 @@ def test_broken_config_fails_when_the_code_location_loads(tmp_path):
                          capture_output=True, text=True, timeout=300, check=False)
     assert res.returncode != 0
     assert f"{bad}: source 'g1': preset: unknown preset 'nope'" in res.stderr
+
+
+def test_trainer_seeds(tmp_path):
+    src = {"name": "sim", "format": "maniskill", "preset": "maniskill_panda_eef"}
+    cfg = load_config(_write(tmp_path, {"sources": [src], "train": {"seed": 4}}))
+    assert cfg.train.trainer_seeds == [4]  # no seeds: train.seed alone, the one-seed layout
+    cfg = load_config(_write(tmp_path, {"sources": [src], "train": {"seeds": [2, 0, 1]}}))
+    assert cfg.train.trainer_seeds == [2, 0, 1]  # the first is the primary
+    for bad, why in (([0, 1, 0], "seeds must be unique"), ([-1], "seeds must be >= 0")):
+        with pytest.raises(ConfigError, match=rf"finevla.yaml: train.seeds: {why}"):
+            load_config(_write(tmp_path, {"sources": [src], "train": {"seeds": bad}}))

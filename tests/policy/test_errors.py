@@ -117,3 +117,21 @@ def test_device_names_and_a_missing_gpu(tmp_path, text_cache_dir):
     assert not (tmp_path / "ck").exists()
     # the paper preset asks for auto, so it still runs (on the CPU) where there is no GPU
     assert preset("paper")[1].device == "auto"
+
+
+def test_a_folder_holding_another_seeds_run_is_named(tmp_path):
+    # train.seeds decides which run lives where: a primary folder trained with seed 0 is not
+    # seed 1's checkpoint when train.seeds is reordered to [1, 0]
+    import json
+
+    from finevla_pipeline.train_data import check_trainer_seed, trainer_seed
+
+    ck = tmp_path / "policies" / "1:2" / "oft"
+    check_trainer_seed(ck, 1)  # nothing there yet: nothing to contradict
+    ck.mkdir(parents=True)
+    (ck / "config.json").write_text(json.dumps({"train": {"seed": 0}}))
+    assert trainer_seed(ck) == 0
+    check_trainer_seed(ck, 0)
+    with pytest.raises(ValueError, match=r"1:2/oft: holds the run of trainer seed 0, but "
+                                         r"train.seeds puts seed 1 here"):
+        check_trainer_seed(ck, 1)
