@@ -256,8 +256,8 @@ def train_mixture_policy(cfg: Config, ratio: str, head: str, preset_name: str = 
 
     seeds = cfg.train.trainer_seeds
     seed = seeds[0] if seed is None else int(seed)
-    base = policy_dir(cfg.root, ratio, head)  # validates the ratio and the head
-    out = replicate_dir(base.parent.parent, base.parent.name, head, seed, seeds)
+    key = policy_dir(cfg.root, ratio, head).parent.name  # validated, normalised ratio key
+    out = replicate_dir(Path(cfg.root) / "policies", key, head, seed, seeds)
     if resume:
         check_trainer_seed(out, seed)
     pcfg, tcfg = preset(preset_name, head, policy, {**(train or {}), "seed": seed})

@@ -80,9 +80,9 @@ def check_head(head: str, device: str, work: Path, text_cache: Path,
         runs[name] = {"res": res, "weights": _weights(res.out_dir)}
     a = runs["a"]
     steer = _steer(a["res"].out_dir, device, text_cache)
+    repeat = _max_diff(a["weights"], runs["b"]["weights"])
     return {"head": head, "device": device, "steps": n, **steer,
-            "repeatable": _max_diff(a["weights"], runs["b"]["weights"]) == 0.0,
-            "repeat_max_abs_diff": _max_diff(a["weights"], runs["b"]["weights"]),
+            "repeatable": repeat == 0.0, "repeat_max_abs_diff": repeat,
             "vs_cpu_max_abs_diff": _max_diff(a["weights"], runs["cpu"]["weights"]),
             "loss": a["res"].train_loss, "cpu_loss": runs["cpu"]["res"].train_loss}
 

@@ -91,10 +91,15 @@ def runs(e: dict[str, Any]) -> list[dict[str, Any]]:
                                     "trials": e.get("trials")}]
 
 
-def _seed_mean(e: dict[str, Any], mode: str, value) -> float | None:
-    """Mean over the checkpoint's training runs of ``value(group)`` (plain inference)."""
-    xs = [value(g) for r in runs(e) if (g := _group(r["summary"], mode)) is not None]
-    xs = [x for x in xs if _num(x) is not None]
+def _per_run(e: dict[str, Any], mode: str, key: str) -> list[float]:
+    """``group[key]`` of each training run of the checkpoint that has the ``mode`` group
+    (plain inference), the primary first."""
+    return [g[key] for r in runs(e) if (g := _group(r["summary"], mode)) is not None]
+
+
+def _seed_mean(e: dict[str, Any], mode: str, key: str) -> float | None:
+    """Mean over the checkpoint's training runs of ``group[key]`` (NaN runs left out)."""
+    xs = [x for x in _per_run(e, mode, key) if _num(x) is not None]
     return sum(xs) / len(xs) if xs else None
 
 
@@ -112,7 +117,7 @@ def curve_shape(evals: list[dict[str, Any]], head: str) -> str | None:
     ents = {e["ratio"]: e for e in evals if e["head"] == head}
     by = {k: e["summary"] for k, e in ents.items()}
     pts = [(k, v) for k, e in ents.items()
-           if (v := _seed_mean(e, "fg", lambda g: g["score_id"])) is not None]
+           if (v := _seed_mean(e, "fg", "score_id")) is not None]
     pts = sorted(pts, key=lambda p: RATIO_KEYS.index(p[0]))
     if len(pts) < 3:
         return f"{head}: {len(pts)} ratio(s) evaluated, too few to see a curve's shape."
@@ -216,8 +221,7 @@ def targets(evals: list[dict[str, Any]], head: str) -> list[dict[str, Any]]:
     fg, raw = by.get("fg_only"), by.get("raw_only")
     if fg and raw and _group(fg, "fg") and _group(raw, "fg"):
         ents = {e["ratio"]: e for e in evals if e["head"] == head}
-        follow = {k: [g["follow_factor_mean"] for r in runs(ents[k])
-                      if (g := _group(r["summary"], "fg")) is not None]
+        follow = {k: _per_run(ents[k], "fg", "follow_factor_mean")
                   for k in ("fg_only", "raw_only")}
         d = (sum(follow["fg_only"]) / len(follow["fg_only"])
              - sum(follow["raw_only"]) / len(follow["raw_only"]))

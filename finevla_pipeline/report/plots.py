@@ -107,19 +107,12 @@ def curve_series(evals: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 def seed_points(evals: list[dict[str, Any]], head: str) -> tuple[list[int], list[float]]:
     """FG-instruction success of every training run of ``head``'s checkpoints that have
-    several trainer seeds: (ratio index, rate) pairs."""
-    xs, ys = [], []
-    for e in evals:
-        reps = e.get("replicates") or []
-        if e["head"] != head or len(reps) < 2:
-            continue
-        for r in reps:
-            g = next((g for g in r["summary"]["groups"]
-                      if g["mode"] == "fg" and g["guidance"] == 1.0), None)
-            if g is not None:
-                xs.append(RATIO_KEYS.index(e["ratio"]))
-                ys.append(g["id"]["success"]["rate"])
-    return xs, ys
+    several trainer seeds (the report's training-run table): (ratio index, rate) pairs."""
+    from finevla_pipeline.report.findings import seed_table
+
+    pts = [(RATIO_KEYS.index(row["ratio"]), c["success"])
+           for row in seed_table(evals) if row["head"] == head for c in row["runs"]]
+    return [x for x, _ in pts], [y for _, y in pts]
 
 
 def curve_figure(evals: list[dict[str, Any]]) -> str | None:

@@ -354,9 +354,9 @@ def replicate_bootstrap(a: list[pl.DataFrame], b: list[pl.DataFrame], metric: st
     nan = float("nan")
     out = {"diff": nan, "lo": nan, "hi": nan, "n": 0, "scenes": 0, "runs_a": len(a),
            "runs_b": len(b), "p_le_0": nan, "per_run_a": [], "per_run_b": []}
-    frames = list(a) + list(b)
     if not a or not b:
         return out
+    frames = list(a) + list(b)
     keys = frames[0].select(KEY).unique()
     for f in frames[1:]:
         keys = keys.join(f.select(KEY).unique(), on=KEY)
@@ -364,14 +364,14 @@ def replicate_bootstrap(a: list[pl.DataFrame], b: list[pl.DataFrame], metric: st
         return out
     keys = keys.sort(KEY)
     scene = keys.select(["task", "episode"]).unique().sort(["task", "episode"]).with_row_index("s")
+    keys = keys.join(scene, on=["task", "episode"])  # the trials every run ran, with a scene
+    m = keys.group_by("s").len().sort("s")["len"].to_numpy().astype(float)  # trials per scene
     sums = []
     for f in frames:
         j = keys.join(f.select(KEY + [metric]).unique(subset=KEY, keep="first"), on=KEY,
-                      how="left").join(scene, on=["task", "episode"])
-        g = (j.group_by("s").agg(pl.col(metric).cast(pl.Float64).sum().alias("v"),
-                                 pl.len().alias("m")).sort("s"))
-        sums.append(g["v"].to_numpy())
-        m = g["m"].to_numpy().astype(float)
+                      how="left")
+        sums.append(j.group_by("s").agg(pl.col(metric).cast(pl.Float64).sum()).sort("s")
+                    [metric].to_numpy())
     tot = np.stack(sums)  # (runs, scenes)
     rng = np.random.default_rng(seed)
     idx = rng.integers(0, tot.shape[1], size=(n_boot, tot.shape[1]))
